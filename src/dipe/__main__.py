@@ -1,0 +1,5 @@
+import sys
+
+from dipe.cli import main
+
+sys.exit(main())

@@ -1,0 +1,55 @@
+"""The ``dipe`` command. Thin: each subcommand module registers a parser and calls one function."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Each module defines ``register(subparsers)``; a module that is absent is skipped.
+_COMMANDS = ["synth", "train", "evaluate", "predict", "export", "demo", "ablate", "kitti", "bench"]
+
+
+class UserError(Exception):
+    """An error the user caused (bad file, bad option): printed as one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from dipe import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="dipe",
+        description="DiPE: self-supervised monocular depth and ego-motion (IROS 2020).",
+    )
+    parser.add_argument("--version", action="version", version=f"dipe {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            module = importlib.import_module(f"dipe.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"dipe.cli.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        result = args.func(args)
+    except (UserError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as exc:
+        print(f"dipe {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dipe {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(result or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

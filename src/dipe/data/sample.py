@@ -1,0 +1,139 @@
+"""The one record every dataset yields, and its batched form.
+
+A ``Sample`` holds the frames of one training example in the fixed order of ``offsets`` (e.g.
+``(0, -1, 1)``: target first), normalised intrinsics and whatever ground truth the source has. The
+image pyramid is *not* built here: training builds it on the device from the full-resolution batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class Sample:
+    """One example.
+
+    Attributes:
+        frames: ``[F, 3, H, W]`` float RGB in [0, 1], in the order of ``offsets``.
+        offsets: frame offsets relative to the target, e.g. ``(0, -1, 1)``; contains 0 exactly once.
+        K_norm: ``[3, 3]`` intrinsics normalised by width/height (continuous pixels, see ``dipe.geometry``).
+        depth: ``[1, H, W]`` ground-truth depth of the target in metres, 0 = none; optional. May have a
+            different size from ``frames`` (e.g. KITTI ground truth at the native resolution).
+        poses: ``[F, 4, 4]`` camera-to-world pose of each frame, in ``offsets`` order; optional.
+        motion: ``[1, H, W]`` uint8 motion labels of the target (0 static, 1 same-direction, 2 oncoming,
+            3 other mover); optional.
+        name: where the sample came from (``"split/sequence/000042"``), for reports and errors.
+    """
+
+    frames: Tensor
+    offsets: tuple[int, ...]
+    K_norm: Tensor
+    depth: Tensor | None = None
+    poses: Tensor | None = None
+    motion: Tensor | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.offsets = tuple(int(o) for o in self.offsets)
+        if self.frames.ndim != 4 or self.frames.shape[1] != 3:
+            raise ValueError(f"Sample {self.name!r}: frames must be [F, 3, H, W], got {tuple(self.frames.shape)}")
+        if len(self.offsets) != self.frames.shape[0]:
+            raise ValueError(
+                f"Sample {self.name!r}: {len(self.offsets)} offsets {self.offsets} for {self.frames.shape[0]} frames"
+            )
+        if self.offsets.count(0) != 1:
+            raise ValueError(f"Sample {self.name!r}: offsets {self.offsets} must contain the target 0 exactly once")
+        if tuple(self.K_norm.shape) != (3, 3):
+            raise ValueError(f"Sample {self.name!r}: K_norm must be [3, 3], got {tuple(self.K_norm.shape)}")
+
+    @property
+    def target_index(self) -> int:
+        return self.offsets.index(0)
+
+    @property
+    def target(self) -> Tensor:
+        return self.frames[self.target_index]
+
+    def with_(self, **changes) -> Sample:
+        return replace(self, **changes)
+
+
+@dataclass
+class Batch:
+    """A collated batch of samples with the same offsets.
+
+    Attributes:
+        frames: ``[B, F, 3, H, W]``; ``K_norm``: ``[B, 3, 3]``; ``depth``: ``[B, 1, H', W']`` or None;
+        ``poses``: ``[B, F, 4, 4]`` or None; ``motion``: ``[B, 1, H', W']`` or None.
+        frames_aug: the colour-jittered frames fed to the networks (losses use ``frames``); None when no
+        augmentation was applied, in which case the networks see ``frames``.
+    """
+
+    frames: Tensor
+    offsets: tuple[int, ...]
+    K_norm: Tensor
+    depth: Tensor | None = None
+    poses: Tensor | None = None
+    motion: Tensor | None = None
+    names: list[str] = field(default_factory=list)
+    frames_aug: Tensor | None = None
+
+    @property
+    def target_index(self) -> int:
+        return self.offsets.index(0)
+
+    @property
+    def source_offsets(self) -> tuple[int, ...]:
+        return tuple(o for o in self.offsets if o != 0)
+
+    @property
+    def network_frames(self) -> Tensor:
+        return self.frames if self.frames_aug is None else self.frames_aug
+
+    def __len__(self) -> int:
+        return self.frames.shape[0]
+
+    def to(self, device, non_blocking: bool = False) -> Batch:
+        def move(x):
+            return x.to(device, non_blocking=non_blocking) if isinstance(x, Tensor) else x
+
+        return Batch(**{f.name: move(getattr(self, f.name)) for f in fields(self)})
+
+    def pin_memory(self) -> Batch:
+        return Batch(
+            **{f.name: (v.pin_memory() if isinstance(v, Tensor) else v) for f in fields(self) for v in [getattr(self, f.name)]}
+        )
+
+
+def _stack_optional(values: list[Tensor | None], what: str) -> Tensor | None:
+    present = [v is not None for v in values]
+    if not any(present):
+        return None
+    if not all(present):
+        raise ValueError(f"cannot batch samples where only some have {what}")
+    return torch.stack(values)  # type: ignore[arg-type]
+
+
+def collate(samples: list[Sample]) -> Batch:
+    """Stack samples into a :class:`Batch` (usable as a DataLoader ``collate_fn``)."""
+    if not samples:
+        raise ValueError("cannot collate an empty list of samples")
+    offsets = samples[0].offsets
+    for s in samples:
+        if s.offsets != offsets:
+            raise ValueError(f"samples with different offsets in one batch: {offsets} and {s.offsets} ({s.name})")
+    aug = [getattr(s, "frames_aug", None) for s in samples]
+    return Batch(
+        frames=torch.stack([s.frames for s in samples]),
+        offsets=offsets,
+        K_norm=torch.stack([s.K_norm for s in samples]),
+        depth=_stack_optional([s.depth for s in samples], "depth"),
+        poses=_stack_optional([s.poses for s in samples], "poses"),
+        motion=_stack_optional([s.motion for s in samples], "motion"),
+        names=[s.name for s in samples],
+        frames_aug=_stack_optional(aug, "augmented frames"),
+    )

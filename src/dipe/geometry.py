@@ -1,0 +1,278 @@
+"""Camera geometry of view synthesis (Eq. 1-2): pure tensor functions, no state.
+
+Conventions (pinned by tests):
+
+- Camera frame: x right, y down, z forward; depth is z.
+- Pixel coordinates are *continuous*: pixel ``(i, j)`` covers ``[i, i+1) x [j, j+1)`` and its centre is
+  at ``(i + 0.5, j + 0.5)``. This is the convention of ``grid_sample(align_corners=False)``, so with an
+  identity pose the synthesised image equals the source exactly, and normalising, scaling to a pyramid
+  level (``cx * W_r``) and flipping (``cx' = 1 - cx``) are exact, not off by half a pixel.
+- Calibration files (KITTI ``P_rect``, ``calib.txt``) use integer pixel centres (OpenCV). Readers convert
+  with :func:`intrinsics_from_integer_centres` and writers with :func:`intrinsics_to_integer_centres`.
+- ``K`` is in pixels of the resolution it is used at; ``K_norm`` is normalised by width and height
+  (``fx/W, cx/W, fy/H, cy/H``).
+- ``T_target_to_source`` maps points from the target camera frame into the source camera frame.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = [
+    "axis_angle_to_matrix",
+    "backproject",
+    "check_finite",
+    "disp_to_depth",
+    "depth_to_disp",
+    "flip_intrinsics",
+    "intrinsics_from_integer_centres",
+    "intrinsics_pyramid",
+    "intrinsics_to_integer_centres",
+    "invert_pose",
+    "normalise_intrinsics",
+    "pixel_grid",
+    "pixels_to_grid",
+    "pose_vec_to_matrix",
+    "project",
+    "scale_intrinsics",
+    "warp",
+]
+
+
+def check_finite(name: str, tensor: Tensor) -> None:
+    """Raise ``ValueError`` naming ``name`` when ``tensor`` holds NaN or infinity (one host sync)."""
+    if not bool(torch.isfinite(tensor).all()):
+        bad = int((~torch.isfinite(tensor)).sum())
+        raise ValueError(f"{name} contains {bad} non-finite values (NaN or inf); shape {tuple(tensor.shape)}")
+
+
+def _expect(name: str, tensor: Tensor, ndim: int, what: str) -> None:
+    if not isinstance(tensor, Tensor):
+        raise ValueError(f"{name} must be a tensor {what}, got {type(tensor).__name__}")
+    if tensor.ndim != ndim:
+        raise ValueError(f"{name} must have shape {what}, got {tuple(tensor.shape)}")
+
+
+# --------------------------------------------------------------------------------------------------
+# Depth and disparity
+# --------------------------------------------------------------------------------------------------
+
+
+def disp_to_depth(disp: Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> tuple[Tensor, Tensor]:
+    """Map the network's sigmoid output in [0, 1] to (scaled disparity, depth) within [min_depth, max_depth].
+
+    ``scaled = 1/max_depth + (1/min_depth - 1/max_depth) * disp``, ``depth = 1/scaled``.
+    """
+    if not 0 < min_depth < max_depth:
+        raise ValueError(f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}")
+    min_disp = 1.0 / max_depth
+    max_disp = 1.0 / min_depth
+    scaled_disp = min_disp + (max_disp - min_disp) * disp
+    return scaled_disp, 1.0 / scaled_disp
+
+
+def depth_to_disp(depth: Tensor, min_depth: float = 0.1, max_depth: float = 100.0) -> Tensor:
+    """Inverse of :func:`disp_to_depth`: the sigmoid output that gives ``depth`` (clamped to the range)."""
+    min_disp = 1.0 / max_depth
+    max_disp = 1.0 / min_depth
+    scaled = 1.0 / depth.clamp(min_depth, max_depth)
+    return (scaled - min_disp) / (max_disp - min_disp)
+
+
+# --------------------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------------------
+
+
+def axis_angle_to_matrix(axisangle: Tensor) -> Tensor:
+    """Rodrigues' formula: axis-angle ``[..., 3]`` (direction = axis, norm = angle) -> rotation ``[..., 3, 3]``.
+
+    Uses the series of sin(x)/x and (1-cos x)/x^2 near zero so that the map and its gradient are exact
+    and finite at the identity.
+    """
+    if axisangle.shape[-1] != 3:
+        raise ValueError(f"axisangle must have shape [..., 3], got {tuple(axisangle.shape)}")
+    theta2 = (axisangle * axisangle).sum(-1, keepdim=True)[..., None]  # [..., 1, 1]
+    small = theta2 < 1e-8
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = safe2.sqrt()
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / safe2)
+    x, y, z = axisangle.unbind(-1)
+    zero = torch.zeros_like(x)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*axisangle.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=axisangle.dtype, device=axisangle.device).expand_as(skew)
+    return eye + a * skew + b * (skew @ skew)
+
+
+def invert_pose(T: Tensor) -> Tensor:
+    """Exact inverse of rigid transforms ``[..., 4, 4]``: ``[R | t]^-1 = [R^T | -R^T t]``."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3:]
+    Rt = R.transpose(-1, -2)
+    out = torch.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:] = -Rt @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def pose_vec_to_matrix(axisangle: Tensor, translation: Tensor, invert: bool = False) -> Tensor:
+    """Axis-angle ``[B, 3]`` and translation ``[B, 3]`` -> ``T = [R(a) | t]`` as ``[B, 4, 4]``.
+
+    ``invert=True`` returns the exact inverse; the pose network uses it for past source frames (``s < 0``),
+    whose prediction is made in temporal order, so that the result is always ``T_target_to_source``.
+    Inputs of shape ``[B, 1, 3]`` (the layout of some pose decoders) are accepted too.
+    """
+    axisangle = axisangle.reshape(axisangle.shape[0], 3) if axisangle.ndim == 3 else axisangle
+    translation = translation.reshape(translation.shape[0], 3) if translation.ndim == 3 else translation
+    _expect("axisangle", axisangle, 2, "[B, 3]")
+    _expect("translation", translation, 2, "[B, 3]")
+    if axisangle.shape != translation.shape or axisangle.shape[-1] != 3:
+        raise ValueError(
+            f"axisangle and translation must both be [B, 3], got {tuple(axisangle.shape)} "
+            f"and {tuple(translation.shape)}"
+        )
+    B = axisangle.shape[0]
+    T = torch.eye(4, dtype=axisangle.dtype, device=axisangle.device).repeat(B, 1, 1)
+    T[:, :3, :3] = axis_angle_to_matrix(axisangle)
+    T[:, :3, 3] = translation
+    return invert_pose(T) if invert else T
+
+
+# --------------------------------------------------------------------------------------------------
+# Intrinsics
+# --------------------------------------------------------------------------------------------------
+
+
+def normalise_intrinsics(K: Tensor, width: int, height: int) -> Tensor:
+    """Pixels -> normalised: row 0 divided by ``width``, row 1 by ``height`` (``[..., 3, 3]``)."""
+    scale = torch.tensor([1.0 / width, 1.0 / height, 1.0], dtype=K.dtype, device=K.device)
+    return K * scale[:, None]
+
+
+def scale_intrinsics(K_norm: Tensor, width: int, height: int) -> Tensor:
+    """Normalised -> pixels at resolution ``width x height`` (any pyramid level)."""
+    scale = torch.tensor([float(width), float(height), 1.0], dtype=K_norm.dtype, device=K_norm.device)
+    return K_norm * scale[:, None]
+
+
+def intrinsics_pyramid(K_norm: Tensor, width: int, height: int, num_scales: int = 4) -> list[Tensor]:
+    """Pixel intrinsics ``[B, 3, 3]`` for scales r = 0..num_scales-1 (resolution ``W/2^r x H/2^r``)."""
+    return [scale_intrinsics(K_norm, width >> r, height >> r) for r in range(num_scales)]
+
+
+def flip_intrinsics(K_norm: Tensor) -> Tensor:
+    """Normalised intrinsics after a horizontal image flip: ``cx' = 1 - cx`` (exact, continuous pixels)."""
+    out = K_norm.clone()
+    out[..., 0, 2] = 1.0 - K_norm[..., 0, 2]
+    return out
+
+
+def intrinsics_from_integer_centres(K: Tensor) -> Tensor:
+    """Calibration-file intrinsics (pixel centres at integers) -> this module's continuous pixels (+0.5)."""
+    out = K.clone()
+    out[..., 0, 2] = K[..., 0, 2] + 0.5
+    out[..., 1, 2] = K[..., 1, 2] + 0.5
+    return out
+
+
+def intrinsics_to_integer_centres(K: Tensor) -> Tensor:
+    """Inverse of :func:`intrinsics_from_integer_centres`, for writing calibration files."""
+    out = K.clone()
+    out[..., 0, 2] = K[..., 0, 2] - 0.5
+    out[..., 1, 2] = K[..., 1, 2] - 0.5
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Back-projection, projection, warping
+# --------------------------------------------------------------------------------------------------
+
+
+def pixel_grid(height: int, width: int, device=None, dtype=torch.float32) -> Tensor:
+    """Homogeneous pixel centres ``[3, H*W]`` in row-major order: ``(i + 0.5, j + 0.5, 1)``."""
+    v, u = torch.meshgrid(
+        torch.arange(height, device=device, dtype=dtype) + 0.5,
+        torch.arange(width, device=device, dtype=dtype) + 0.5,
+        indexing="ij",
+    )
+    return torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)], dim=0)
+
+
+def backproject(depth: Tensor, inv_K: Tensor) -> Tensor:
+    """Depth ``[B, 1, H, W]`` and ``K^-1`` ``[B, 3, 3]`` -> camera points ``[B, 3, H*W]`` (``D K^-1 p``)."""
+    _expect("depth", depth, 4, "[B, 1, H, W]")
+    B, _, H, W = depth.shape
+    pix = pixel_grid(H, W, device=depth.device, dtype=depth.dtype)
+    rays = inv_K.to(depth.dtype) @ pix  # [B, 3, H*W]
+    return rays * depth.reshape(B, 1, H * W)
+
+
+def project(points: Tensor, K: Tensor, T: Tensor | None = None, eps: float = 1e-6) -> Tensor:
+    """Camera points ``[B, 3, N]`` -> pixels ``[B, 2, N]`` in the camera ``K [B, 3, 3]`` after ``T [B, 4, 4]``.
+
+    Points at or behind the camera (z <= eps) are divided by ``eps`` instead, which throws them far
+    outside the image, so the in-image mask drops them.
+    """
+    if T is not None:
+        points = T[:, :3, :3] @ points + T[:, :3, 3:]
+    cam = K @ points
+    z = cam[:, 2:3]
+    z = torch.where(z > eps, z, torch.full_like(z, eps))
+    return cam[:, :2] / z
+
+
+def pixels_to_grid(pixels: Tensor, height: int, width: int) -> Tensor:
+    """Pixels ``[B, 2, H*W]`` (continuous convention) -> ``grid_sample`` coordinates ``[B, H, W, 2]`` in [-1, 1]."""
+    B = pixels.shape[0]
+    scale = torch.tensor([2.0 / width, 2.0 / height], dtype=pixels.dtype, device=pixels.device)
+    grid = pixels * scale[None, :, None] - 1.0
+    return grid.reshape(B, 2, height, width).permute(0, 2, 3, 1)
+
+
+def warp(
+    source: Tensor,
+    depth: Tensor,
+    T_target_to_source: Tensor,
+    K: Tensor,
+    validate: bool = True,
+) -> tuple[Tensor, Tensor]:
+    """Synthesise the target view from ``source`` (Eq. 1-2): ``I_s< K T D(p_t) K^-1 p_t >``.
+
+    Args:
+        source: source image ``[B, C, H, W]``.
+        depth: target depth ``[B, 1, H, W]`` (same H, W).
+        T_target_to_source: ``[B, 4, 4]``.
+        K: pixel intrinsics of this resolution ``[B, 3, 3]``.
+        validate: check shapes and finiteness (the finiteness check syncs with the device once).
+
+    Returns:
+        ``(warped [B, C, H, W], grid [B, H, W, 2])``; bilinear sampling with border padding.
+    """
+    if validate:
+        _expect("source", source, 4, "[B, C, H, W]")
+        _expect("depth", depth, 4, "[B, 1, H, W]")
+        _expect("T_target_to_source", T_target_to_source, 3, "[B, 4, 4]")
+        _expect("K", K, 3, "[B, 3, 3]")
+        B, _, H, W = source.shape
+        if depth.shape != (B, 1, H, W):
+            raise ValueError(
+                f"depth must have shape [B, 1, H, W] = {(B, 1, H, W)} to match source {tuple(source.shape)}, "
+                f"got {tuple(depth.shape)}"
+            )
+        if T_target_to_source.shape != (B, 4, 4):
+            raise ValueError(f"T_target_to_source must have shape {(B, 4, 4)}, got {tuple(T_target_to_source.shape)}")
+        if K.shape != (B, 3, 3):
+            raise ValueError(f"K must have shape {(B, 3, 3)}, got {tuple(K.shape)}")
+        for name, t in (("source", source), ("depth", depth), ("T_target_to_source", T_target_to_source), ("K", K)):
+            check_finite(name, t)
+    H, W = source.shape[-2:]
+    K = K.to(depth.dtype)
+    points = backproject(depth, torch.linalg.inv(K))
+    pixels = project(points, K, T_target_to_source.to(depth.dtype))
+    grid = pixels_to_grid(pixels, H, W)
+    warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="border", align_corners=False)
+    return warped, grid
