@@ -1,0 +1,295 @@
+"""The DiPE objective (Eq. 12): view synthesis at every scale, masked photometric error, smoothness.
+
+``L = 1/|R| * sum_r [ eta * w_r * sum_s sum(M_s * P_s) / (sum(M_s) + 1e-7) + lambda * e^r * L_es^r ]``
+
+The three multi-scale schemes of the paper are one option (``ObjectiveConfig.multiscale``):
+
+- ``weighted`` (DiPE): scale r warps the scale-r source with the scale-r depth and intrinsics, compares
+  with the scale-r target, and is weighted ``w_r = f^r``.
+- ``full_resolution`` (Monodepth2): each scale's disparity is upsampled to full resolution, warping and
+  comparison happen there, weight 1.
+- ``plain``: native resolution like ``weighted``, weight 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from dipe.geometry import disp_to_depth, scale_intrinsics, warp
+from dipe.masks import auto_mask, in_image_mask, min_reprojection_mask, outlier_mask
+from dipe.photometric import photometric_error, smoothness_loss
+
+__all__ = [
+    "MULTISCALE_MODES",
+    "MASK_NAMES",
+    "ObjectiveConfig",
+    "ObjectiveOutput",
+    "ScaleTerms",
+    "dipe_objective",
+    "image_pyramid",
+    "masked_mean",
+    "scale_weight",
+    "smoothness_scale_weight",
+]
+
+MULTISCALE_MODES = ("weighted", "full_resolution", "plain")
+NORMALISATIONS = ("batch", "sample")
+MASK_NAMES = ("outlier", "in_image", "auto", "min_reprojection")
+NORMALISER_EPS = 1e-7
+
+
+@dataclass
+class ObjectiveConfig:
+    """Every switch of Eq. 12. Defaults are the paper's (METHOD.md)."""
+
+    outlier_mask: bool = True
+    outlier_lower: float = 1.0  # l
+    outlier_upper: float = 0.5  # u
+    in_image_mask: bool = True
+    auto_mask: bool = True
+    min_reprojection: bool = True
+    multiscale: str = "weighted"
+    scale_factor: float = 0.25  # f
+    photometric_weight: float = 1.0  # eta
+    smoothness_weight: float = 1e-3  # lambda
+    smoothness_factor: float = 0.5  # e
+    normalisation: str = "batch"
+    ssim_weight: float = 0.85  # alpha of Eq. 3
+    num_scales: int = 4
+    min_depth: float = 0.1
+    max_depth: float = 100.0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        if self.multiscale not in MULTISCALE_MODES:
+            raise ValueError(f"objective.multiscale must be one of {MULTISCALE_MODES}, got {self.multiscale!r}")
+        if self.normalisation not in NORMALISATIONS:
+            raise ValueError(f"objective.normalisation must be one of {NORMALISATIONS}, got {self.normalisation!r}")
+        if self.outlier_lower < 0 or self.outlier_upper < 0:
+            raise ValueError(
+                f"objective.outlier_lower/upper must be >= 0 (band mu - l*sigma .. mu + u*sigma), "
+                f"got {self.outlier_lower}, {self.outlier_upper}"
+            )
+        if not 1 <= self.num_scales <= 6:
+            raise ValueError(f"objective.num_scales must be in 1..6, got {self.num_scales}")
+        if not 0.0 <= self.ssim_weight <= 1.0:
+            raise ValueError(f"objective.ssim_weight must be in [0, 1], got {self.ssim_weight}")
+        if not 0 < self.min_depth < self.max_depth:
+            raise ValueError(f"need 0 < objective.min_depth < objective.max_depth, got {self.min_depth}, {self.max_depth}")
+        for name in ("scale_factor", "photometric_weight", "smoothness_weight", "smoothness_factor"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"objective.{name} must be >= 0, got {getattr(self, name)}")
+
+    @property
+    def enabled_masks(self) -> tuple[str, ...]:
+        flags = (self.outlier_mask, self.in_image_mask, self.auto_mask, self.min_reprojection)
+        return tuple(name for name, on in zip(MASK_NAMES, flags) if on)
+
+
+@dataclass
+class ScaleTerms:
+    """What one scale computed, detached, for logging and inspection.
+
+    ``errors``/``identity_errors``: ``[B, S, 1, h, w]``; ``warped``: ``[B, S, 3, h, w]``; ``masks``: name ->
+    ``bool [B, S, 1, h, w]`` for each enabled mask plus ``"final"``. ``(h, w)`` is the resolution the loss was
+    computed at (full resolution in ``full_resolution`` mode).
+    """
+
+    scale: int
+    errors: Tensor
+    warped: Tensor
+    masks: dict[str, Tensor]
+    identity_errors: Tensor | None = None
+
+
+@dataclass
+class ObjectiveOutput:
+    """The total loss and its breakdown.
+
+    ``photometric[r]`` is the masked photometric term of scale r before its weight, ``smoothness[r]`` the
+    smoothness term before its weight; ``loss = mean_r(eta * scale_weights[r] * photometric[r] +
+    smoothness_weights[r] * smoothness[r])``. ``mask_fractions[name][r]`` is the kept fraction of pixels.
+    """
+
+    loss: Tensor
+    photometric: list[Tensor]
+    smoothness: list[Tensor]
+    scale_weights: list[float]
+    smoothness_weights: list[float]
+    mask_fractions: dict[str, list[Tensor]] = field(default_factory=dict)
+    scales: list[ScaleTerms] = field(default_factory=list)
+
+
+def scale_weight(r: int, config: ObjectiveConfig) -> float:
+    """Weight of the photometric term of scale r: ``f^r`` in ``weighted`` mode (Eq. 11), else 1."""
+    return float(config.scale_factor**r) if config.multiscale == "weighted" else 1.0
+
+
+def smoothness_scale_weight(r: int, config: ObjectiveConfig) -> float:
+    """Weight of the smoothness term of scale r: ``lambda * e^r``."""
+    return float(config.smoothness_weight * config.smoothness_factor**r)
+
+
+def image_pyramid(frames: Tensor, num_scales: int = 4) -> list[Tensor]:
+    """Pyramid of ``frames [B, F, 3, H, W]`` by repeated 2x2 averaging, built once per batch on its device.
+
+    Returns ``[frames, frames/2, ...]``; level r is ``[B, F, 3, H/2^r, W/2^r]`` (H, W divisible by 2^(R-1)).
+    """
+    if frames.ndim != 5:
+        raise ValueError(f"frames must be [B, F, 3, H, W], got {tuple(frames.shape)}")
+    B, Fr, C, H, W = frames.shape
+    if H % (1 << (num_scales - 1)) or W % (1 << (num_scales - 1)):
+        raise ValueError(f"frames size {W}x{H} must be divisible by {1 << (num_scales - 1)} for {num_scales} scales")
+    levels = [frames]
+    x = frames.reshape(B * Fr, C, H, W)
+    for _ in range(1, num_scales):
+        x = F.avg_pool2d(x, 2)
+        levels.append(x.reshape(B, Fr, C, *x.shape[-2:]))
+    return levels
+
+
+def masked_mean(errors: Tensor, mask: Tensor, normalisation: str = "batch") -> Tensor:
+    """``sum_s sum(M_s * P_s) / (sum(M_s) + 1e-7)`` for ``errors``, ``mask [B, S, 1, H, W]``.
+
+    ``batch``: the sums run over the whole batch (the release's reading); ``sample``: per sample, then the
+    mean over samples.
+    """
+    m = mask.to(errors.dtype)
+    if normalisation == "batch":
+        dims = (0, 2, 3, 4)
+        return ((errors * m).sum(dim=dims) / (m.sum(dim=dims) + NORMALISER_EPS)).sum()
+    dims = (2, 3, 4)
+    return ((errors * m).sum(dim=dims) / (m.sum(dim=dims) + NORMALISER_EPS)).sum(dim=1).mean()
+
+
+def _check_inputs(images, offsets, disps, T, K_norm, config) -> None:
+    R = config.num_scales
+    if len(images) < R or len(disps) < R:
+        raise ValueError(f"need {R} scales of images and disps, got {len(images)} and {len(disps)}")
+    offsets = tuple(offsets)
+    if offsets.count(0) != 1 or len(offsets) < 2:
+        raise ValueError(f"offsets must contain the target 0 once and at least one source, got {offsets}")
+    B, Fr = images[0].shape[:2]
+    S = Fr - 1
+    if len(offsets) != Fr:
+        raise ValueError(f"{len(offsets)} offsets {offsets} for images with {Fr} frames {tuple(images[0].shape)}")
+    if T.shape != (B, S, 4, 4):
+        raise ValueError(f"T_target_to_source must be [B, S, 4, 4] = {(B, S, 4, 4)}, got {tuple(T.shape)}")
+    if K_norm.shape != (B, 3, 3):
+        raise ValueError(f"K_norm must be [B, 3, 3] = {(B, 3, 3)}, got {tuple(K_norm.shape)}")
+    for r in range(R):
+        h, w = images[r].shape[-2:]
+        if images[r].shape[:3] != (B, Fr, 3):
+            raise ValueError(f"images[{r}] must be [B, F, 3, h, w] with B={B}, F={Fr}, got {tuple(images[r].shape)}")
+        if disps[r].shape != (B, 1, h, w):
+            raise ValueError(f"disps[{r}] must be [B, 1, h, w] = {(B, 1, h, w)} to match images[{r}], got {tuple(disps[r].shape)}")
+
+
+def _synthesise(sources: Tensor, depth: Tensor, T: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+    """Warp all source views in one call: ``sources [B, S, 3, h, w]`` -> ``(warped [B,S,3,h,w], grid [B,S,h,w,2])``."""
+    B, S, C, h, w = sources.shape
+    warped, grid = warp(
+        sources.reshape(B * S, C, h, w),
+        depth[:, None].expand(B, S, 1, h, w).reshape(B * S, 1, h, w),
+        T.reshape(B * S, 4, 4),
+        K[:, None].expand(B, S, 3, 3).reshape(B * S, 3, 3),
+        validate=False,
+    )
+    return warped.reshape(B, S, C, h, w), grid.reshape(B, S, h, w, 2)
+
+
+def dipe_objective(
+    images: list[Tensor],
+    offsets: tuple[int, ...],
+    disps: list[Tensor],
+    T_target_to_source: Tensor,
+    K_norm: Tensor,
+    config: ObjectiveConfig | None = None,
+) -> ObjectiveOutput:
+    """Eq. 12 over all scales and all source views.
+
+    Args:
+        images: pyramid of the un-jittered frames, ``images[r]`` is ``[B, F, 3, H/2^r, W/2^r]`` in the order
+            of ``offsets`` (see :func:`image_pyramid`).
+        offsets: frame offsets, e.g. ``(0, -1, 1)``; the sources are the non-zero ones, in this order.
+        disps: the depth network's sigmoid outputs, ``disps[r]`` is ``[B, 1, H/2^r, W/2^r]``.
+        T_target_to_source: ``[B, S, 4, 4]``, one per source in order.
+        K_norm: normalised intrinsics ``[B, 3, 3]``.
+        config: the switches; defaults reproduce the paper.
+    """
+    config = config or ObjectiveConfig()
+    offsets = tuple(int(o) for o in offsets)
+    _check_inputs(images, offsets, disps, T_target_to_source, K_norm, config)
+    target_index = offsets.index(0)
+    source_index = [i for i, o in enumerate(offsets) if o != 0]
+    full_res = config.multiscale == "full_resolution"
+    H, W = images[0].shape[-2:]
+    T = T_target_to_source
+
+    photometric: list[Tensor] = []
+    smoothness: list[Tensor] = []
+    scales: list[ScaleTerms] = []
+    fractions: dict[str, list[Tensor]] = {name: [] for name in (*config.enabled_masks, "final")}
+    identity_cache: dict[int, Tensor] = {}
+    total = images[0].new_zeros(())
+    scale_weights = [scale_weight(r, config) for r in range(config.num_scales)]
+    smooth_weights = [smoothness_scale_weight(r, config) for r in range(config.num_scales)]
+
+    for r in range(config.num_scales):
+        disp = disps[r]
+        level = 0 if full_res else r
+        frames = images[level]
+        h, w = frames.shape[-2:]
+        if full_res and r > 0:
+            disp = F.interpolate(disp, size=(H, W), mode="bilinear", align_corners=False)
+        _, depth = disp_to_depth(disp, config.min_depth, config.max_depth)
+        target = frames[:, target_index]
+        sources = frames[:, source_index]
+        K = scale_intrinsics(K_norm, w, h)
+        warped, grid = _synthesise(sources, depth, T, K)
+        errors = photometric_error(warped, target[:, None], config.ssim_weight)  # [B, S, 1, h, w]
+
+        masks: dict[str, Tensor] = {}
+        identity = None
+        if config.outlier_mask:
+            masks["outlier"] = outlier_mask(errors, config.outlier_lower, config.outlier_upper)
+        if config.in_image_mask:
+            masks["in_image"] = in_image_mask(grid)
+        if config.auto_mask:
+            if level not in identity_cache:  # unwarped errors depend only on the resolution: once per level
+                identity_cache[level] = photometric_error(sources, target[:, None], config.ssim_weight).detach()
+            identity = identity_cache[level]
+            masks["auto"] = auto_mask(errors, identity)
+        if config.min_reprojection:
+            masks["min_reprojection"] = min_reprojection_mask(errors)
+        final = torch.ones_like(errors, dtype=torch.bool)
+        for m in masks.values():
+            final = final & m
+        masks["final"] = final
+        for name, m in masks.items():
+            fractions[name].append(m.float().mean())
+
+        pe = masked_mean(errors, final, config.normalisation)
+        es = smoothness_loss(disps[r], images[r][:, target_index])
+        photometric.append(pe)
+        smoothness.append(es)
+        total = total + config.photometric_weight * scale_weights[r] * pe + smooth_weights[r] * es
+        scales.append(
+            ScaleTerms(scale=r, errors=errors.detach(), warped=warped.detach(), masks=masks, identity_errors=identity)
+        )
+
+    return ObjectiveOutput(
+        loss=total / config.num_scales,
+        photometric=photometric,
+        smoothness=smoothness,
+        scale_weights=scale_weights,
+        smoothness_weights=smooth_weights,
+        mask_fractions=fractions,
+        scales=scales,
+    )
