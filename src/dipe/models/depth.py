@@ -1,0 +1,152 @@
+"""Depth network: ResNet encoder + U-Net decoder with one sigmoid disparity head per scale (METHOD.md)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from dipe.models._checks import check_images
+from dipe.models.encoder import ResnetEncoder
+
+__all__ = ["DECODER_WIDTHS", "DepthDecoder", "DepthNet", "build_depth_net"]
+
+DECODER_WIDTHS = (16, 32, 64, 128, 256)
+
+
+def _conv3x3(in_channels: int, out_channels: int) -> nn.Sequential:
+    """3x3 convolution with reflection padding: no zero border for the disparity to learn around."""
+    return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(in_channels, out_channels, kernel_size=3))
+
+
+def _conv_elu(in_channels: int, out_channels: int) -> nn.Sequential:
+    return nn.Sequential(_conv3x3(in_channels, out_channels), nn.ELU(inplace=True))
+
+
+class DepthDecoder(nn.Module):
+    """U-Net decoder: from the stride-32 features up to full resolution, fusing each encoder stage.
+
+    Level ``i = 4 .. 0``: conv+ELU to ``widths[i]``, nearest upsampling x2, concatenation with encoder
+    map ``i - 1`` (none at ``i = 0``), conv+ELU. Level ``i`` then has resolution ``H/2^i``, so the
+    disparity head of level ``r`` gives scale ``r`` directly.
+    """
+
+    def __init__(
+        self,
+        encoder_channels: tuple[int, ...],
+        num_scales: int = 4,
+        widths: tuple[int, ...] = DECODER_WIDTHS,
+    ) -> None:
+        super().__init__()
+        if len(encoder_channels) != 5 or len(widths) != 5:
+            raise ValueError(
+                f"need 5 encoder channels and 5 widths, got {tuple(encoder_channels)} and {tuple(widths)}"
+            )
+        if not 1 <= num_scales <= 5:
+            raise ValueError(f"num_scales must be in 1..5, got {num_scales}")
+        self.num_scales = num_scales
+        self.reduce = nn.ModuleList()
+        self.fuse = nn.ModuleList()
+        for i in range(5):
+            below = encoder_channels[4] if i == 4 else widths[i + 1]
+            skip = encoder_channels[i - 1] if i > 0 else 0
+            self.reduce.append(_conv_elu(below, widths[i]))
+            self.fuse.append(_conv_elu(widths[i] + skip, widths[i]))
+        self.heads = nn.ModuleList(_conv3x3(widths[r], 1) for r in range(num_scales))
+
+    def forward(self, features: list[Tensor]) -> list[Tensor]:
+        """Encoder maps ``[f0 .. f4]`` -> ``disps[r]: [B, 1, H/2^r, W/2^r]`` in (0, 1), r < num_scales."""
+        disps: list[Tensor | None] = [None] * self.num_scales
+        x = features[4]
+        for i in range(4, -1, -1):
+            x = F.interpolate(self.reduce[i](x), scale_factor=2.0, mode="nearest")
+            if i > 0:
+                x = torch.cat([x, features[i - 1]], dim=1)
+            x = self.fuse[i](x)
+            if i < self.num_scales:
+                disps[i] = self._head(i, x)
+        return disps  # type: ignore[return-value]
+
+    def _head(self, r: int, x: Tensor) -> Tensor:
+        # Under autocast the head runs in the weights' precision: disparity -> depth divides by it, and a
+        # bfloat16 sigmoid (8-bit mantissa) would quantise far depths to a handful of values.
+        head = self.heads[r]
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return torch.sigmoid(head(x.to(head[1].weight.dtype)))
+
+
+class DepthNet(nn.Module):
+    """Monocular depth: ``images [B, 3, H, W]`` in [0, 1] -> sigmoid disparities per scale.
+
+    Args:
+        num_layers: ResNet depth of the encoder (18 in the paper; 50 supported).
+        pretrained: ImageNet weights, see :func:`dipe.models.load_imagenet_weights`.
+        num_scales: number of disparity heads (4: scales r = 0..3).
+        validate: check input shapes and finiteness; a training loop may set ``net.validate = False``
+            to skip the finiteness check's device sync (shapes are still checked, they are free).
+    """
+
+    def __init__(
+        self,
+        num_layers: int = 18,
+        pretrained: bool | str | os.PathLike | None = "auto",
+        num_scales: int = 4,
+        validate: bool = True,
+    ) -> None:
+        super().__init__()
+        self.encoder = ResnetEncoder(num_layers, num_input_images=1, pretrained=pretrained)
+        self.decoder = DepthDecoder(self.encoder.channels, num_scales=num_scales)
+        self.num_layers = num_layers
+        self.num_scales = num_scales
+        self.validate = validate
+
+    @property
+    def pretrained_source(self) -> str:
+        """Origin of the encoder's initial weights: ``"file:..."``, ``"torch-cache:..."`` or ``"scratch"``."""
+        return self.encoder.pretrained_source
+
+    def forward(self, images: Tensor) -> list[Tensor]:
+        """``images [B, 3, H, W]`` (H, W multiples of 32) -> ``disps[r]: [B, 1, H/2^r, W/2^r]``, r = 0..3."""
+        check_images("images", images, 3, "[B, 3, H, W]", values=self.validate)
+        return self.decoder(self.encoder(images))
+
+
+_DEPTH_KEYS = ("num_layers", "pretrained", "num_scales", "validate")
+
+
+def build_depth_net(cfg: Mapping[str, Any] | Any | None = None, **overrides: Any) -> DepthNet:
+    """A :class:`DepthNet` from a config (a mapping or an object with attributes) and keyword overrides.
+
+    Only the keys ``num_layers``, ``pretrained``, ``num_scales``, ``validate`` are read from ``cfg``
+    (others belong to other parts of the run); an unknown keyword override is an error.
+    """
+    kwargs = _pick(cfg, _DEPTH_KEYS)
+    unknown = sorted(set(overrides) - set(_DEPTH_KEYS))
+    if unknown:
+        raise ValueError(f"build_depth_net: unknown options {unknown}; expected some of {list(_DEPTH_KEYS)}")
+    kwargs.update(overrides)
+    return DepthNet(**kwargs)
+
+
+def _pick(
+    cfg: Mapping[str, Any] | Any | None, keys: tuple[str, ...], aliases: Mapping[str, str] | None = None
+) -> dict:
+    """The ``keys`` present in ``cfg`` (mapping or attributes); ``aliases`` maps config names to keys."""
+    if cfg is None:
+        return {}
+    aliases = aliases or {}
+    get = cfg.get if isinstance(cfg, Mapping) else (lambda k, d=None: getattr(cfg, k, d))
+    out: dict[str, Any] = {}
+    for name in (*keys, *aliases):
+        value = get(name, None)
+        if value is not None or (name == "pretrained" and _has(cfg, name)):
+            out[aliases.get(name, name)] = value
+    return out
+
+
+def _has(cfg: Mapping[str, Any] | Any, name: str) -> bool:
+    return name in cfg if isinstance(cfg, Mapping) else hasattr(cfg, name)
