@@ -1,0 +1,201 @@
+"""Training-step benchmark: seconds per step, samples/s and peak memory per multi-scale mode.
+
+Each case runs in its own process (peak RSS is per process), builds scratch ResNet-18 depth and pose
+networks, and times full steps (forward, view synthesis, objective, backward, Adam) after warm-up on a
+fixed batch of frames 0 -1 +1, through the same ``dipe.training.step.compute_losses`` the trainer uses.
+
+    python bench/train_step.py                      # the default grid, prints a Markdown table
+    python bench/train_step.py --record             # ... and appends it, with the machine, to BENCHMARKS.md
+    python bench/train_step.py --sizes 640x192:16 --modes weighted,full_resolution --precisions 32,bf16-mixed
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    desc = f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads"
+    if torch.cuda.is_available():
+        desc += f", GPU {torch.cuda.get_device_name(0)}"
+    return desc
+
+
+def run_case(args: argparse.Namespace) -> dict:
+    import torch
+
+    from dipe.data.sample import Batch
+    from dipe.models import DepthNet, PoseNet
+    from dipe.objective import ObjectiveConfig
+    from dipe.training.step import compute_losses
+
+    torch.manual_seed(0)
+    device = torch.device(args.device)
+    width, height = (int(v) for v in args.size.split("x"))
+    B = args.batch
+    depth_net = DepthNet(num_layers=18, pretrained=None).to(device)
+    pose_net = PoseNet(mode="pairs", num_frames=3, num_layers=18, pretrained=None).to(device)
+    for net in (depth_net, pose_net):
+        if hasattr(net, "validate"):
+            net.validate = False
+        if args.channels_last:
+            net.to(memory_format=torch.channels_last)
+    params = list(depth_net.parameters()) + list(pose_net.parameters())
+    opt = torch.optim.Adam(params, lr=1e-4)
+    cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier)
+    g = torch.Generator().manual_seed(1)
+    frames = torch.rand(B, 3, 3, height // 8, width // 8, generator=g)
+    frames = torch.nn.functional.interpolate(frames.flatten(0, 1), size=(height, width), mode="bilinear").view(
+        B, 3, 3, height, width
+    )
+    K_norm = torch.tensor([[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1.0]]).repeat(B, 1, 1)
+    batch = Batch(frames=frames, offsets=(0, -1, 1), K_norm=K_norm).to(device)
+    autocast_dtype = {"32": None, "bf16-mixed": torch.bfloat16, "16-mixed": torch.float16}[args.precision]
+
+    def step() -> float:
+        with torch.autocast(device.type, dtype=autocast_dtype or torch.float32, enabled=autocast_dtype is not None):
+            out = compute_losses(batch, depth_net, pose_net, cfg)
+        opt.zero_grad(set_to_none=True)
+        out.loss.backward()
+        opt.step()
+        return out.loss
+
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    times = []
+    for i in range(args.warmup + args.steps):
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        loss = step()
+        float(loss)  # one sync per step, outside the step itself
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        if i >= args.warmup:
+            times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    result = {
+        "size": args.size,
+        "batch": B,
+        "mode": args.mode,
+        "outlier": not args.no_outlier,
+        "precision": args.precision,
+        "channels_last": args.channels_last,
+        "s_per_step": med,
+        "samples_per_s": B / med,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "loss": float(loss),
+    }
+    if device.type == "cuda":
+        result["cuda_max_allocated_gib"] = torch.cuda.max_memory_allocated() / 2**30
+    return result
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", default="640x192:4,320x96:8", help="WxH:batch, comma-separated")
+    p.add_argument("--modes", default="weighted,full_resolution,plain")
+    p.add_argument("--outlier", default="on,off", help="on, off or both")
+    p.add_argument("--precisions", default="32")
+    p.add_argument("--channels-last", action="store_true")
+    p.add_argument("--device", default="cuda" if _cuda() else "cpu")
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("--record", action="store_true", help="append the table to BENCHMARKS.md")
+    p.add_argument("--title", default="Training step")
+    # internal: one case in this process
+    p.add_argument("--case", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--size", help=argparse.SUPPRESS)
+    p.add_argument("--batch", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--mode", help=argparse.SUPPRESS)
+    p.add_argument("--no-outlier", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--precision", default="32", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args)))
+        return 0
+
+    rows = []
+    for spec in args.sizes.split(","):
+        size, batch = spec.split(":")
+        for precision in args.precisions.split(","):
+            for mode in args.modes.split(","):
+                for outlier in args.outlier.split(","):
+                    cmd = [sys.executable, __file__, "--case", "--size", size, "--batch", batch, "--mode", mode,
+                           "--precision", precision, "--device", args.device,
+                           "--warmup", str(args.warmup), "--steps", str(args.steps)]
+                    if outlier == "off":
+                        cmd.append("--no-outlier")
+                    if args.channels_last:
+                        cmd.append("--channels-last")
+                    out = subprocess.run(cmd, capture_output=True, text=True)
+                    if out.returncode != 0:
+                        print(out.stderr, file=sys.stderr)
+                        return 1
+                    row = json.loads(out.stdout.strip().splitlines()[-1])
+                    rows.append(row)
+                    print(_format_row(row), flush=True)
+    table = _table(rows)
+    header = f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; " \
+             f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, median of {args.steps} steps after {args.warmup} warm-up.\n\n"
+    print("\n" + header + table)
+    if args.record:
+        path = ROOT / "BENCHMARKS.md"
+        with open(path, "a") as f:
+            f.write("\n" + header + table + "\n")
+        print(f"appended to {path}")
+    return 0
+
+
+def _cuda() -> bool:
+    try:
+        import torch
+
+        return torch.cuda.is_available()
+    except ImportError:  # pragma: no cover
+        return False
+
+
+COLUMNS = ["size", "batch", "precision", "mode", "outlier", "s/step", "samples/s", "peak RSS GiB"]
+
+
+def _format_row(r: dict) -> str:
+    cells = [r["size"], str(r["batch"]), r["precision"] + (" cl" if r["channels_last"] else ""), r["mode"],
+             "on" if r["outlier"] else "off", f"{r['s_per_step']:.3f}", f"{r['samples_per_s']:.2f}",
+             f"{r['peak_rss_gib']:.2f}"]
+    if "cuda_max_allocated_gib" in r:
+        cells.append(f"{r['cuda_max_allocated_gib']:.2f}")
+    return "| " + " | ".join(cells) + " |"
+
+
+def _table(rows: list[dict]) -> str:
+    cols = COLUMNS + (["CUDA max alloc GiB"] if rows and "cuda_max_allocated_gib" in rows[0] else [])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += [_format_row(r) for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
