@@ -19,9 +19,11 @@ def _checking_values() -> bool:
     return not torch.onnx.is_in_onnx_export()
 
 
-def check_images(name: str, x: Tensor, channels: int, layout: str, values: bool = True) -> None:
+def check_images(
+    name: str, x: Tensor, channels: int, layout: str, values: bool = True, min_size: int = STRIDE
+) -> None:
     """Raise ``ValueError`` naming ``name`` unless ``x`` is ``layout`` with ``channels`` at dim -3,
-    H and W multiples of 32, and (when ``values``) finite.
+    H and W multiples of 32 and at least ``min_size``, and (when ``values``) finite.
 
     ``layout`` is the expected shape in words, e.g. ``"[B, 3, H, W]"``; its length fixes ``x.ndim``.
     """
@@ -31,10 +33,10 @@ def check_images(name: str, x: Tensor, channels: int, layout: str, values: bool 
     if x.ndim != ndim or x.shape[-3] != channels:
         raise ValueError(f"{name} must have shape {layout} with {channels} channels, got {tuple(x.shape)}")
     H, W = x.shape[-2:]
-    if H % STRIDE or W % STRIDE or H == 0 or W == 0:
+    if H % STRIDE or W % STRIDE or H < min_size or W < min_size:
         raise ValueError(
-            f"{name}: height and width must be positive multiples of {STRIDE}, got H={H}, W={W} "
-            f"(shape {tuple(x.shape)})"
+            f"{name}: height and width must be multiples of {STRIDE} and at least {min_size}, "
+            f"got H={H}, W={W} (shape {tuple(x.shape)})"
         )
     if not x.is_floating_point():
         raise ValueError(f"{name} must be a float tensor in [0, 1], got dtype {x.dtype}")

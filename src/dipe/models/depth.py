@@ -110,8 +110,9 @@ class DepthNet(nn.Module):
         return self.encoder.pretrained_source
 
     def forward(self, images: Tensor) -> list[Tensor]:
-        """``images [B, 3, H, W]`` (H, W multiples of 32) -> ``disps[r]: [B, 1, H/2^r, W/2^r]``, r = 0..3."""
-        check_images("images", images, 3, "[B, 3, H, W]", values=self.validate)
+        """``images [B, 3, H, W]`` (H, W multiples of 32, >= 64) -> ``disps[r]: [B, 1, H/2^r, W/2^r]``."""
+        # 64: the coarsest map (H/32) must be 2 pixels for the reflection padding of the first decoder conv.
+        check_images("images", images, 3, "[B, 3, H, W]", values=self.validate, min_size=64)
         return self.decoder(self.encoder(images))
 
 
