@@ -1,0 +1,240 @@
+"""``dipe evaluate depth|pose``: thin wrappers over :mod:`dipe.evaluation.depth` and ``.pose``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("evaluate", help="evaluate depth or pose on a benchmark")
+    sub = parser.add_subparsers(dest="evaluate_command", metavar="TASK", required=True)
+
+    p = sub.add_parser(
+        "depth", help="depth metrics (METHOD.md protocol); metrics.json, metrics.md, per_image.csv"
+    )
+    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--dataset", required=True, choices=["kitti", "synth", "folder"])
+    p.add_argument("--data", required=True, type=Path, help="dataset root")
+    p.add_argument(
+        "--split", default=None, help="kitti: split file or name (eigen); synth/folder: split folder"
+    )
+    p.add_argument("--splits-dir", type=Path, default=None, help="folder of KITTI split files")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument(
+        "--gt", type=Path, default=None, help="kitti: ground truth exported by `dipe kitti export-gt`"
+    )
+    p.add_argument("--improved-gt", action="store_true", help="kitti: use the depth benchmark's improved GT")
+    p.add_argument("--eigen-crop", action="store_true", help="Eigen's crop instead of Garg's")
+    p.add_argument("--no-crop", action="store_true", help="no crop at all")
+    p.add_argument(
+        "--cap", type=float, default=80.0, help="maximum depth in metres (80; 50 for the 50 m cap)"
+    )
+    p.add_argument("--no-median-scaling", action="store_true")
+    p.add_argument(
+        "--fixed-scale", type=float, default=1.0, help="multiply predictions (e.g. 5.4 for stereo)"
+    )
+    p.add_argument("--post-process", action="store_true", help="average with the flipped image's prediction")
+    p.add_argument("--motion-labels", type=Path, default=None, help="kitti eigen: moving-object label folder")
+    p.add_argument("--intrinsics", default=None, help="folder: fx,fy,cx,cy in pixels")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--device", default="auto")
+    p.set_defaults(func=_depth)
+
+    p = sub.add_parser("pose", help="snippet ATE and full-trajectory errors on one sequence")
+    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--dataset", required=True, choices=["kitti_odom", "synth"])
+    p.add_argument("--data", required=True, type=Path)
+    p.add_argument("--sequence", required=True, help="kitti_odom: 09 or 10; synth: the sequence folder name")
+    p.add_argument("--split", default="test", help="synth: split folder (default test)")
+    p.add_argument("--camera", type=int, default=2, choices=[0, 2], help="kitti_odom: 2 colour, 0 greyscale")
+    p.add_argument(
+        "--pose-mode", choices=["pairs", "all"], default=None, help="refuse a checkpoint of another mode"
+    )
+    p.add_argument("--snippet", type=int, default=5, help="snippet length for the ATE (5)")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--device", default="auto")
+    p.set_defaults(func=_pose)
+
+
+def _options(args: argparse.Namespace):
+    from dipe.evaluation.depth import DepthOptions
+
+    if args.eigen_crop and args.no_crop:
+        raise ValueError("--eigen-crop and --no-crop exclude each other")
+    return DepthOptions(
+        crop="eigen" if args.eigen_crop else "none" if args.no_crop else "garg",
+        max_depth=args.cap,
+        median_scaling=not args.no_median_scaling,
+        fixed_scale=args.fixed_scale,
+        post_process=args.post_process,
+        batch_size=args.batch_size,
+    )
+
+
+def _with_exported_gt(dataset, gt_path: Path):
+    """Yield the dataset's samples with depth from an exported ``.npz`` (checked to match the split)."""
+    import torch
+
+    from dipe.data.ground_truth import load_ground_truth
+
+    items = load_ground_truth(gt_path)
+    if len(items) != len(dataset):
+        raise ValueError(f"{gt_path} holds {len(items)} images but the split has {len(dataset)}")
+    for i, e in enumerate(dataset.entries):
+        expected = f"{e.folder} {e.frame:010d}"
+        if items[i].name != expected:
+            raise ValueError(f"{gt_path}: image {i} is {items[i].name!r}, the split says {expected!r}")
+
+    class _Joined:
+        def __len__(self):
+            return len(dataset)
+
+        def __iter__(self):
+            for i in range(len(dataset)):
+                yield dataset[i].with_(depth=torch.from_numpy(items[i].depth)[None])
+
+    return _Joined()
+
+
+def _synth_row_prior(root: Path):
+    """Mean training depth per image row, from the synthetic benchmark's ``train/*/depth/*.png``."""
+    from dipe.data.ground_truth import read_depth_png
+    from dipe.evaluation.depth import row_depth_prior
+
+    paths = sorted((root / "train").glob("*/depth/*.png"))
+    if not paths:
+        raise FileNotFoundError(f"no training depth under {root / 'train'} for the row-mean reference")
+    return row_depth_prior(read_depth_png(p) for p in paths)
+
+
+def _depth(args: argparse.Namespace) -> int:
+    options = _options(args)
+    from dipe.evaluation.depth import KITTI_MOTION_CLASSES, evaluate_depth, motion_label_loader
+    from dipe.inference import DepthEstimator
+
+    if args.out.exists() and not args.out.is_dir():
+        raise NotADirectoryError(f"--out must be a folder: {args.out}")
+    prior = labels_fn = classes = None
+    if args.dataset == "kitti":
+        from dipe.data.kitti import KittiRawDataset
+
+        if args.split is None:
+            raise ValueError("--split is required for kitti (e.g. eigen, or a split file)")
+        estimator = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device)
+        depth = None if args.gt else "improved" if args.improved_gt else "velodyne"
+        dataset = KittiRawDataset(
+            args.data,
+            args.split,
+            offsets=(0,),
+            height=estimator.height,
+            width=estimator.width,
+            splits_dir=args.splits_dir,
+            depth=depth,
+        )
+        samples = _with_exported_gt(dataset, args.gt) if args.gt else dataset
+        if args.motion_labels is not None:
+            labels_fn = motion_label_loader(args.motion_labels, len(dataset))
+            classes = KITTI_MOTION_CLASSES
+    else:
+        if args.motion_labels is not None:
+            raise ValueError("--motion-labels is for --dataset kitti (the synthetic benchmark has its own)")
+        split = args.split or "test"
+        if args.dataset == "synth":
+            try:
+                from dipe.data.synth import SynthDataset
+            except ImportError as exc:
+                raise ValueError(f"the synthetic dataset is not available in this install ({exc})") from None
+            prior = _synth_row_prior(args.data)
+            estimator = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device)
+            samples = SynthDataset(
+                args.data, split, offsets=(0,), height=estimator.height, width=estimator.width
+            )
+        else:
+            from dipe.data.folder import FolderDataset
+
+            estimator = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device)
+            samples = FolderDataset(
+                args.data,
+                args.split,
+                offsets=(0,),
+                height=estimator.height,
+                width=estimator.width,
+                intrinsics=args.intrinsics,
+            )
+    report = evaluate_depth(
+        estimator.predict_batch,
+        samples,
+        options,
+        classes=classes,
+        labels_fn=labels_fn,
+        reference_prior=prior,
+        out_dir=args.out,
+    )
+    print(report.markdown())
+    print(f"wrote {args.out / 'metrics.json'}, metrics.md, per_image.csv")
+    return 0
+
+
+class _LazyFrames:
+    """``frames[i]`` -> the target frame ``[3, H, W]`` of sample ``i`` of a one-frame dataset."""
+
+    def __init__(self, dataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int):
+        return self.dataset[i].frames[0]
+
+
+def _pose(args: argparse.Namespace) -> int:
+    from dipe.evaluation.pose import check_pose_mode, evaluate_pose
+    from dipe.inference import PoseEstimator
+
+    estimator = PoseEstimator.from_checkpoint(args.checkpoint)
+    check_pose_mode(estimator.pose_mode, estimator.num_frames, args.pose_mode)
+    height, width = getattr(estimator, "height", None), getattr(estimator, "width", None)
+    if args.dataset == "kitti_odom":
+        from dipe.data.kitti_odometry import KittiOdometryDataset
+
+        try:
+            seq = int(args.sequence)
+        except ValueError:
+            raise ValueError(
+                f"--sequence must be a KITTI odometry sequence number, got {args.sequence!r}"
+            ) from None
+        dataset = KittiOdometryDataset(
+            args.data, offsets=(0,), height=height, width=width, camera=args.camera, sequences=[seq]
+        )
+        gt = dataset.camera_poses(seq, args.camera)
+        if gt is None:
+            raise FileNotFoundError(f"no ground-truth poses: {args.data / 'poses' / f'{seq:02d}.txt'}")
+        gt = gt[: len(dataset)]
+        frames = _LazyFrames(dataset)
+    else:
+        from dipe.data.folder import FolderDataset
+
+        dataset = FolderDataset(
+            args.data / args.split / args.sequence, offsets=(0,), height=height, width=width
+        )
+        seq = dataset.sequences[0]
+        if seq.poses is None:
+            raise FileNotFoundError(f"no ground-truth poses: {seq.folder / 'poses.txt'}")
+        gt = seq.poses
+        frames = _LazyFrames(dataset)
+    report = evaluate_pose(
+        estimator.predict,
+        frames,
+        gt,
+        mode=estimator.pose_mode,
+        num_frames=estimator.num_frames,
+        snippet_length=args.snippet,
+        batch_size=args.batch_size,
+        out_dir=args.out,
+    )
+    print(report.markdown())
+    print(f"wrote {args.out / 'metrics.json'}, metrics.md, trajectory.png")
+    return 0

@@ -1,0 +1,276 @@
+"""Pose evaluation runner: 5-frame snippet ATE (METHOD.md) and the full chained trajectory.
+
+``predict_fn(frames [B, F, 3, H, W], offsets) -> T_target_to_source [B, S, 4, 4]`` is the contract of
+``dipe.inference.PoseEstimator.predict``: ``frames[:, k]`` is the frame at ``offsets[k]`` (target 0
+first), the output has one pose per non-zero offset in that order.
+
+- "pairs": one prediction per consecutive pair ``(i, i+1)`` gives ``T_{i->i+1}``; a snippet chains
+  ``snippet - 1`` of them and the trajectory chains all.
+- "all" (``num_frames`` F, odd): one prediction per window centred on ``t``. When F equals the snippet
+  length, a snippet's poses come straight from its window (SfMLearner); otherwise consecutive poses are
+  taken from the window that contains both frames, ``T_{i->i+1} = T_{t->i+1} T_{t->i}^-1``, and chained.
+
+The trajectory is aligned to the ground truth with a Sim(3) (Umeyama); reported are the aligned ATE
+(RMSE of positions) and the KITTI segment errors of the aligned trajectory, plus a top-view plot.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dipe.evaluation.metrics import ate_snippet, kitti_segment_errors, trajectory_distances, umeyama_alignment
+from dipe.evaluation.report import atomic_write_bytes, atomic_write_text, markdown_table, write_json
+
+__all__ = [
+    "PoseReport",
+    "check_pose_mode",
+    "chain_relative_poses",
+    "evaluate_pose",
+    "plot_trajectory",
+    "snippet_ates",
+    "window_offsets",
+]
+
+PosePredictFn = Callable[[Tensor, tuple[int, ...]], Tensor]
+
+
+def check_pose_mode(pose_mode: str, num_frames: int, requested: str | None = None) -> None:
+    """Fail early and clearly when a pose network cannot run the requested evaluation."""
+    if pose_mode not in ("pairs", "all"):
+        raise ValueError(f"unknown pose mode {pose_mode!r} in the checkpoint (expected 'pairs' or 'all')")
+    if requested is not None and requested != pose_mode:
+        raise ValueError(
+            f"the checkpoint's pose network is in {pose_mode!r} mode ({num_frames} frames) but the "
+            f"evaluation asked for {requested!r}; evaluate it as {pose_mode!r} or use a "
+            f"{requested!r} checkpoint"
+        )
+    if pose_mode == "pairs" and num_frames != 2:
+        raise ValueError(f"a 'pairs' pose network takes 2 frames, the checkpoint says {num_frames}")
+    if pose_mode == "all" and (num_frames < 3 or num_frames % 2 == 0):
+        raise ValueError(
+            f"an 'all' pose network needs an odd number of frames >= 3, the checkpoint says {num_frames}"
+        )
+
+
+def window_offsets(num_frames: int) -> tuple[int, ...]:
+    """Offsets of a centred window in Sample order (target first): 5 -> ``(0, -2, -1, 1, 2)``."""
+    c = num_frames // 2
+    return (0, *[o for o in range(-c, c + 1) if o != 0])
+
+
+def chain_relative_poses(T_next: np.ndarray) -> np.ndarray:
+    """``T_{i->i+1}`` ``[N-1, 4, 4]`` -> camera-to-first-camera poses ``[N, 4, 4]`` (``C_0 = I``).
+
+    ``T_{i->i+1}`` maps points of camera i into camera i+1, so ``C_{i+1} = C_i T_{i->i+1}^-1``.
+    """
+    poses = [np.eye(4)]
+    for T in T_next:
+        poses.append(poses[-1] @ np.linalg.inv(T))
+    return np.stack(poses)
+
+
+def _relative(poses: np.ndarray) -> np.ndarray:
+    """Camera-to-world ``[N, 4, 4]`` -> camera-to-first-camera."""
+    return np.linalg.inv(poses[0]) @ poses
+
+
+def snippet_ates(gt_poses: np.ndarray, pred_snippets: np.ndarray) -> np.ndarray:
+    """ATE of each snippet; ``gt_poses`` and ``pred_snippets`` are ``[K, L, 4, 4]`` camera-to-any-frame."""
+    out = []
+    for gt, pred in zip(gt_poses, pred_snippets, strict=True):
+        out.append(ate_snippet(_relative(gt)[:, :3, 3], _relative(pred)[:, :3, 3]))
+    return np.array(out)
+
+
+class _FrameCache:
+    def __init__(self, frames: Sequence[Tensor]) -> None:
+        self.frames = frames
+        self.get = functools.lru_cache(maxsize=32)(lambda i: frames[i])
+
+
+def _run(predict_fn: PosePredictFn, clips: list[list[int]], offsets: tuple[int, ...], cache, batch: int):
+    out = []
+    for k in range(0, len(clips), batch):
+        chunk = clips[k : k + batch]
+        frames = torch.stack([torch.stack([cache.get(i) for i in clip]) for clip in chunk])
+        with torch.no_grad():
+            T = predict_fn(frames, offsets)
+        S = len(offsets) - 1
+        if T.ndim != 4 or tuple(T.shape) != (len(chunk), S, 4, 4):
+            raise ValueError(f"pose predict_fn must return [B, {S}, 4, 4], got {tuple(T.shape)}")
+        T = T.detach().double().cpu().numpy()
+        if not np.all(np.isfinite(T)):
+            raise ValueError("pose prediction contains NaN or inf")
+        out.append(T)
+    return np.concatenate(out) if out else np.zeros((0, len(offsets) - 1, 4, 4))
+
+
+@dataclass
+class PoseReport:
+    mode: str
+    num_frames: int
+    snippet_length: int
+    ate_mean: float
+    ate_std: float
+    snippets: int
+    trajectory_ate: float  # RMSE of Sim(3)-aligned positions, metres
+    trajectory_scale: float
+    trajectory_length: float
+    t_err: float  # KITTI segment translation error, %
+    r_err: float  # KITTI segment rotation error, deg / 100 m
+    segments: int
+    ates: np.ndarray
+    pred_poses: np.ndarray  # aligned camera-to-world of the ground truth's first frame
+    gt_poses: np.ndarray
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("ates", "pred_poses", "gt_poses"):
+            d.pop(k)
+        return d
+
+    def markdown(self) -> str:
+        rows = [
+            [f"ATE, {self.snippet_length}-frame snippets (m)", f"{self.ate_mean:.4f} ± {self.ate_std:.4f}"],
+            ["snippets", self.snippets],
+            ["trajectory ATE after Sim(3) alignment (m)", self.trajectory_ate],
+            ["trajectory length (m)", self.trajectory_length],
+            ["KITTI translation error (%)", self.t_err],
+            ["KITTI rotation error (deg/100 m)", self.r_err],
+            ["KITTI segments (100-800 m)", self.segments],
+        ]
+        head = f"Pose evaluation, {self.mode!r} pose network ({self.num_frames} frames).\n\n"
+        return head + markdown_table(["metric", "value"], rows)
+
+    def write(self, out_dir: str | Path, plot: bool = True) -> None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "metrics.json", self.to_dict())
+        atomic_write_text(out / "metrics.md", self.markdown())
+        lines = [" ".join(f"{v:.9e}" for v in T[:3, :4].reshape(-1)) for T in self.pred_poses]
+        atomic_write_text(out / "trajectory_pred_aligned.txt", "\n".join(lines) + "\n")
+        np.savetxt(out / ".ates.tmp", self.ates, fmt="%.9f")
+        Path(out / ".ates.tmp").replace(out / "snippet_ates.txt")
+        if plot:
+            plot_trajectory(self.gt_poses, self.pred_poses, out / "trajectory.png")
+
+
+def plot_trajectory(gt_poses: np.ndarray, pred_poses: np.ndarray, path: str | Path, title: str = "") -> None:
+    """Top view (x right, z forward) of ground truth against the aligned prediction, as a PNG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=100)
+    ax.plot(gt_poses[:, 0, 3], gt_poses[:, 2, 3], "k-", label="ground truth")
+    ax.plot(pred_poses[:, 0, 3], pred_poses[:, 2, 3], "r--", label="prediction (Sim(3)-aligned)")
+    ax.plot(gt_poses[:1, 0, 3], gt_poses[:1, 2, 3], "go", label="start")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best")
+    ax.set_title(title or "trajectory")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def evaluate_pose(
+    predict_fn: PosePredictFn,
+    frames: Sequence[Tensor],
+    gt_poses: np.ndarray,
+    mode: str = "pairs",
+    num_frames: int = 2,
+    snippet_length: int = 5,
+    batch_size: int = 8,
+    out_dir: str | Path | None = None,
+    plot: bool = True,
+) -> PoseReport:
+    """Evaluate a pose network on one sequence.
+
+    Args:
+        frames: the sequence's frames at the network size, ``frames[i]`` ``[3, H, W]`` (loaded lazily).
+        gt_poses: camera-to-world ``[N, 4, 4]``, one per frame.
+        mode, num_frames: the pose network's ("pairs", 2) or ("all", 3 | 5).
+    """
+    check_pose_mode(mode, num_frames)
+    gt_poses = np.asarray(gt_poses, dtype=np.float64)
+    N = len(frames)
+    if gt_poses.shape != (N, 4, 4):
+        raise ValueError(f"need one ground-truth pose [4, 4] per frame: {N} frames, poses {gt_poses.shape}")
+    if N < max(snippet_length, num_frames):
+        raise ValueError(f"sequence of {N} frames is shorter than a snippet ({snippet_length}) or window")
+    cache = _FrameCache(frames)
+    gt_snips = np.stack([gt_poses[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+
+    if mode == "pairs":
+        T = _run(predict_fn, [[i, i + 1] for i in range(N - 1)], (0, 1), cache, batch_size)[:, 0]
+        traj = chain_relative_poses(T)
+        pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+    else:
+        offsets = window_offsets(num_frames)
+        c = num_frames // 2
+        centres = list(range(c, N - c))
+        W = _run(predict_fn, [[t + o for o in offsets] for t in centres], offsets, cache, batch_size)
+
+        # T_{t->t+o} of window w, with the identity for o = 0.
+        def T_of(w: int, o: int) -> np.ndarray:
+            return np.eye(4) if o == 0 else W[w, offsets[1:].index(o)]
+
+        T_next = []
+        for i in range(N - 1):
+            t = min(max(i, c), N - 1 - c)
+            w = t - c
+            T_next.append(T_of(w, i + 1 - t) @ np.linalg.inv(T_of(w, i - t)))
+        traj = chain_relative_poses(np.stack(T_next))
+        if snippet_length == num_frames:
+            # Window poses directly: camera s-to-target = T_{t->s}^-1, in temporal order.
+            order = list(range(-c, c + 1))
+            pred_snips = np.stack(
+                [np.stack([np.linalg.inv(T_of(w, o)) for o in order]) for w in range(len(centres))]
+            )
+            gt_snips = np.stack([gt_poses[t - c : t + c + 1] for t in centres])
+        else:
+            pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+
+    ates = snippet_ates(gt_snips, pred_snips)
+    gt_rel = _relative(gt_poses)
+    S = umeyama_alignment(traj[:, :3, 3], gt_rel[:, :3, 3], with_scale=True)
+    scale = float(np.cbrt(np.linalg.det(S[:3, :3])))
+    R_align = S[:3, :3] / scale
+    aligned = traj.copy()
+    aligned[:, :3, :3] = R_align @ traj[:, :3, :3]
+    aligned[:, :3, 3] = (S[:3, :3] @ traj[:, :3, 3].T).T + S[:3, 3]
+    rmse = float(np.sqrt(np.mean(np.sum((aligned[:, :3, 3] - gt_rel[:, :3, 3]) ** 2, axis=1))))
+    seg = kitti_segment_errors(gt_rel, aligned)
+    report = PoseReport(
+        mode=mode,
+        num_frames=num_frames,
+        snippet_length=snippet_length,
+        ate_mean=float(np.mean(ates)),
+        ate_std=float(np.std(ates)),
+        snippets=len(ates),
+        trajectory_ate=rmse,
+        trajectory_scale=scale,
+        trajectory_length=float(trajectory_distances(gt_rel)[-1]),
+        t_err=float(seg["t_err"]),
+        r_err=float(seg["r_err"]),
+        segments=int(seg["segments"]),
+        ates=ates,
+        pred_poses=aligned,
+        gt_poses=gt_rel,
+    )
+    if out_dir is not None:
+        report.write(out_dir, plot=plot)
+    return report
