@@ -27,6 +27,8 @@ class Sample:
         motion: ``[1, H, W]`` uint8 motion labels of the target (0 static, 1 same-direction, 2 oncoming,
             3 other mover); optional.
         name: where the sample came from (``"split/sequence/000042"``), for reports and errors.
+        frames_aug: ``[F, 3, H, W]`` colour-jittered copy of ``frames`` fed to the networks only (the
+            losses use ``frames``); None without augmentation. Set by ``dipe.data.augment``.
     """
 
     frames: Tensor
@@ -36,6 +38,7 @@ class Sample:
     poses: Tensor | None = None
     motion: Tensor | None = None
     name: str = ""
+    frames_aug: Tensor | None = None
 
     def __post_init__(self) -> None:
         self.offsets = tuple(int(o) for o in self.offsets)

@@ -1,0 +1,540 @@
+"""One run, one YAML file: the configuration dataclasses, their YAML form and command-line overrides.
+
+The defaults are the paper's (METHOD.md "Training"): KITTI at 640x192, batch 16, Adam 1e-4 divided by 5
+after epochs 15 and 18, 20 epochs, frames ``(0, -1, 1)``, pose in pairs. A YAML file only names what it
+changes; ``base: other.yaml`` includes another file first (so ablations share one base). Every key is
+checked: an unknown key or an impossible value is an error naming the dotted key, before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import re
+import tempfile
+import types
+import typing
+from dataclasses import dataclass, field
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dipe.objective import ObjectiveConfig
+
+__all__ = [
+    "DataConfig",
+    "LogConfig",
+    "ModelConfig",
+    "ObjectiveConfig",
+    "OptimConfig",
+    "PRECISIONS",
+    "RunConfig",
+    "TrainerConfig",
+    "apply_overrides",
+    "config_from_dict",
+    "config_to_dict",
+    "config_to_yaml",
+    "load_config",
+    "parse_max_time",
+    "parse_overrides",
+    "save_config",
+    "validate_config",
+]
+
+PRECISIONS = ("32", "16-mixed", "bf16-mixed", "64")
+POSE_MODES = ("pairs", "all")
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
+
+
+@dataclass
+class DataConfig:
+    """Where the frames come from and how they are batched (``batch_size`` is per process)."""
+
+    dataset: str = "kitti"  # a registry name (synth, kitti, kitti_odom, folder) or "module:Class"
+    root: str = ""
+    train_split: str = "train"
+    val_split: str = "val"
+    offsets: tuple[int, ...] = (0, -1, 1)
+    height: int = 192
+    width: int = 640
+    batch_size: int = 16
+    val_batch_size: int = 16
+    num_workers: int = 4
+    pin_memory: bool = True
+    augment: bool = True
+    jitter_prob: float = 0.5
+    flip_prob: float = 0.5
+    val_max_samples: int = 0  # 0: the whole val split; else a fixed, evenly spaced subset
+    eval_max_depth: float = 80.0  # validation depth metrics count ground truth in (1e-3, eval_max_depth)
+    options: dict[str, Any] = field(default_factory=dict)  # dataset-specific constructor arguments
+
+
+@dataclass
+class ModelConfig:
+    """The depth and pose networks (ResNet encoders)."""
+
+    num_layers: int = 18
+    pose_num_layers: int = 18
+    pretrained: str = "auto"  # "auto": ImageNet weights when available, else from scratch
+    pose_mode: str = "pairs"  # "pairs" or "all" (all frames in one pass, odometry 3-/5-frame)
+
+
+@dataclass
+class OptimConfig:
+    """Adam with a step schedule stepped at the END of each epoch (15 epochs at lr, 3 at lr/5, 2 at lr/25)."""
+
+    lr: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    weight_decay: float = 0.0
+    milestones: tuple[int, ...] = (15, 18)
+    gamma: float = 0.2
+
+
+@dataclass
+class TrainerConfig:
+    """The loop: Lightning's devices, precision, limits and checkpoints."""
+
+    max_epochs: int = 20
+    max_steps: int = -1  # -1: no step limit
+    max_time: str = ""  # "DD:HH:MM:SS", or seconds; empty: no limit
+    accelerator: str = "auto"
+    devices: int | str = "auto"
+    strategy: str = "auto"
+    num_nodes: int = 1
+    precision: str = "32"
+    seed: int = 42
+    deterministic: bool = False
+    checkpoint_every_n_steps: int = 1000  # 0: only at the end of each epoch
+    val_every_n_epochs: int = 1
+    progress_bar: bool = True
+
+
+@dataclass
+class LogConfig:
+    """TensorBoard scalars every ``every_n_steps``; images and masks every ``images_every_n_steps``."""
+
+    every_n_steps: int = 50
+    images_every_n_steps: int = 500  # 0: no images
+    num_images: int = 2
+    histogram_samples: int = 4  # fixed validation samples whose photometric errors are tracked (Fig. 3)
+    histogram_bins: int = 50
+    histogram_max_error: float = 0.5
+    tensorboard: bool = True
+
+
+@dataclass
+class RunConfig:
+    """Everything that defines a run; saved as ``config.yaml`` in the run folder."""
+
+    name: str = "dipe"
+    out: str = ""  # run folder; empty: runs/<name>
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out) if self.out else Path("runs") / self.name
+
+    @property
+    def source_offsets(self) -> tuple[int, ...]:
+        return tuple(o for o in self.data.offsets if o != 0)
+
+
+# --------------------------------------------------------------------------------------------------
+# dict <-> dataclass with checked types
+# --------------------------------------------------------------------------------------------------
+
+
+def _type_name(hint: Any) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """Convert a YAML value to the field's type, or raise ValueError naming the key."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        members = typing.get_args(hint)
+        if value is None and type(None) in members:
+            return None
+        for member in members:  # an exact type match first, so 2 stays an int in ``int | str``
+            if (
+                member is not type(None)
+                and isinstance(value, member)
+                and not (member is int and isinstance(value, bool))
+            ):
+                return value
+        errors = []
+        for member in members:
+            if member is type(None):
+                continue
+            try:
+                return _coerce(value, member, key)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(f"config key {key!r}: {value!r} is not a {_type_name(hint)}")
+    if origin is typing.Literal:
+        if value not in typing.get_args(hint):
+            raise ValueError(f"config key {key!r}: {value!r} is not one of {typing.get_args(hint)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config key {key!r}: expected a list, got {value!r}")
+        args = typing.get_args(hint)
+        item = args[0] if args else Any
+        return tuple(_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value))
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"config key {key!r}: expected a mapping, got {value!r}")
+        return dict(value)
+    if hint is Any:
+        return value
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise ValueError(f"config key {key!r}: expected true or false, got {value!r}")
+    if hint is int:
+        if isinstance(value, bool):
+            raise ValueError(f"config key {key!r}: expected an integer, got {value!r}")
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
+            return int(value)
+        raise ValueError(f"config key {key!r}: expected an integer, got {value!r}")
+    if hint is float:
+        if isinstance(value, bool):
+            raise ValueError(f"config key {key!r}: expected a number, got {value!r}")
+        if isinstance(value, (int, float)):
+            return float(value)
+        if isinstance(value, str):  # YAML 1.1 reads "1e-4" (no dot) as a string
+            try:
+                return float(value)
+            except ValueError:
+                pass
+        raise ValueError(f"config key {key!r}: expected a number, got {value!r}")
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):  # precision: 32
+            return str(value)
+        raise ValueError(f"config key {key!r}: expected a string, got {value!r}")
+    return value
+
+
+def _from_dict(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "the top level"
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config section {where!r} must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        key = str(key)
+        if key not in names:
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f" (did you mean {prefix}{close[0]!r}?)" if close else ""
+            raise ValueError(
+                f"unknown config key {prefix + key!r}{hint}; valid keys in {where}: {', '.join(names)}"
+            )
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            kwargs[key] = _from_dict(hint, value, f"{prefix}{key}.")
+        else:
+            kwargs[key] = _coerce(value, hint, prefix + key)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"config section {where!r}: {exc}") from exc
+
+
+def config_from_dict(data: dict[str, Any]) -> RunConfig:
+    """A checked :class:`RunConfig` from a plain dict (YAML tree); unknown keys and bad values raise."""
+    config = _from_dict(RunConfig, data, "")
+    validate_config(config)
+    return config
+
+
+def config_to_dict(config: RunConfig) -> dict[str, Any]:
+    """Plain dict of builtins (tuples as lists), safe for YAML and for ``torch.save``."""
+
+    def plain(x: Any) -> Any:
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        if isinstance(x, dict):
+            return {str(k): plain(v) for k, v in x.items()}
+        return x
+
+    return plain(dataclasses.asdict(config))
+
+
+def config_to_yaml(config: RunConfig) -> str:
+    return yaml.safe_dump(config_to_dict(config), sort_keys=False, default_flow_style=False)
+
+
+def save_config(config: RunConfig, path: str | Path) -> Path:
+    """Write ``config`` as YAML atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(config_to_yaml(config))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --------------------------------------------------------------------------------------------------
+# YAML files with includes, and overrides
+# --------------------------------------------------------------------------------------------------
+
+
+def _merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "options":
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_tree(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    path = path.resolve()
+    if path in seen:
+        raise ValueError(f"config include cycle: {' -> '.join(str(p) for p in (*seen, path))}")
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        tree = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(tree, dict):
+        raise ValueError(f"{path}: a config must be a mapping of keys, got {type(tree).__name__}")
+    base = tree.pop("base", None)
+    if base is None:
+        return tree
+    bases = [base] if isinstance(base, str) else base
+    merged: dict = {}
+    for b in bases:
+        merged = _merge(merged, _read_tree((path.parent / str(b)), (*seen, path)))
+    return _merge(merged, tree)
+
+
+def parse_overrides(args: list[str]) -> dict[str, Any]:
+    """``["--data.root", "X", "--objective.outlier_mask=false"]`` -> ``{"data.root": "X", ...}``.
+
+    Values are read as YAML (``false``, ``10``, ``[0, -1, 1]``); dashes in key names become underscores.
+    """
+    out: dict[str, Any] = {}
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if not arg.startswith("--") or len(arg) <= 2:
+            raise ValueError(f"expected an override '--section.key value', got {arg!r}")
+        key = arg[2:]
+        if "=" in key:
+            key, text = key.split("=", 1)
+            i += 1
+        else:
+            if i + 1 >= len(args):
+                raise ValueError(f"override {arg!r} has no value")
+            text = args[i + 1]
+            i += 2
+        try:
+            value = yaml.safe_load(text) if text != "" else ""
+        except yaml.YAMLError:
+            value = text
+        out[key.replace("-", "_")] = value
+    return out
+
+
+def apply_overrides(tree: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Set dotted keys in a config tree (a copy); the keys are checked later by :func:`config_from_dict`."""
+    tree = _merge({}, tree)
+    for dotted, value in overrides.items():
+        parts = dotted.split(".")
+        node = tree
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            elif not isinstance(child, dict):
+                raise ValueError(f"override {dotted!r}: {part!r} is not a section")
+            else:
+                child = node[part] = dict(child)
+            node = child
+        node[parts[-1]] = value
+    return tree
+
+
+def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+    """Defaults <- YAML file (with its ``base:`` includes) <- overrides; checked and validated.
+
+    The run name defaults to the file's stem.
+    """
+    tree: dict[str, Any] = {}
+    if path is not None:
+        tree = _read_tree(Path(path))
+        tree.setdefault("name", Path(path).stem)
+    if overrides:
+        tree = apply_overrides(tree, overrides)
+    return config_from_dict(tree)
+
+
+# --------------------------------------------------------------------------------------------------
+# Validation of values that have the right type but are impossible
+# --------------------------------------------------------------------------------------------------
+
+
+def parse_max_time(text: str) -> timedelta | None:
+    """``"DD:HH:MM:SS"``, ``"HH:MM:SS"``, ``"MM:SS"`` or plain seconds -> timedelta; empty -> None."""
+    text = str(text).strip()
+    if not text:
+        return None
+    try:
+        if ":" not in text:
+            seconds = float(text)
+        else:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) > 4:
+                raise ValueError
+            seconds = 0.0
+            for p, unit in zip(reversed(parts), (1, 60, 3600, 86400), strict=False):
+                seconds += p * unit
+    except ValueError:
+        raise ValueError(f"config key 'trainer.max_time': {text!r} is not DD:HH:MM:SS or seconds") from None
+    if seconds <= 0:
+        raise ValueError(f"config key 'trainer.max_time' must be positive, got {text!r}")
+    return timedelta(seconds=seconds)
+
+
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def validate_config(config: RunConfig) -> None:
+    """Raise ValueError naming the key and value of the first impossible setting."""
+    d, m, o, t, lg = config.data, config.model, config.optim, config.trainer, config.log
+    if not config.name or "/" in config.name:
+        raise ValueError(f"config key 'name' must be a non-empty name without '/', got {config.name!r}")
+    offsets = d.offsets
+    if offsets.count(0) != 1:
+        raise ValueError(
+            f"config key 'data.offsets': {list(offsets)} must contain the target frame 0 exactly once"
+        )
+    if len(set(offsets)) != len(offsets) or len(offsets) < 2:
+        raise ValueError(
+            f"config key 'data.offsets': {list(offsets)} needs distinct offsets and at least one source"
+        )
+    levels = 1 << (config.objective.num_scales - 1)
+    for key in ("height", "width"):
+        v = getattr(d, key)
+        if v < 64 or v % 32:
+            raise ValueError(
+                f"config key 'data.{key}': {v} must be a multiple of 32 (the encoder's stride), >= 64"
+            )
+        if v % levels:
+            raise ValueError(f"config key 'data.{key}': {v} must be divisible by {levels} for the pyramid")
+    for key in ("batch_size", "val_batch_size"):
+        if getattr(d, key) < 1:
+            raise ValueError(f"config key 'data.{key}' must be >= 1, got {getattr(d, key)}")
+    if d.num_workers < 0:
+        raise ValueError(f"config key 'data.num_workers' must be >= 0, got {d.num_workers}")
+    for key in ("jitter_prob", "flip_prob"):
+        if not 0.0 <= getattr(d, key) <= 1.0:
+            raise ValueError(f"config key 'data.{key}' must be in [0, 1], got {getattr(d, key)}")
+    if not d.eval_max_depth > 1e-3:
+        raise ValueError(f"config key 'data.eval_max_depth' must be > 0.001, got {d.eval_max_depth}")
+    if d.val_max_samples < 0:
+        raise ValueError(f"config key 'data.val_max_samples' must be >= 0, got {d.val_max_samples}")
+    from dipe.data.registry import check_dataset_name
+
+    check_dataset_name(d.dataset)
+
+    if m.pose_mode not in POSE_MODES:
+        raise ValueError(f"config key 'model.pose_mode': {m.pose_mode!r} is not one of {POSE_MODES}")
+    for key in ("num_layers", "pose_num_layers"):
+        if getattr(m, key) not in (18, 34, 50, 101, 152):
+            raise ValueError(
+                f"config key 'model.{key}': {getattr(m, key)} is not a ResNet depth (18, 34, 50, ...)"
+            )
+
+    if not o.lr > 0:
+        raise ValueError(f"config key 'optim.lr' must be positive, got {o.lr}")
+    if not 0 < o.gamma <= 1:
+        raise ValueError(f"config key 'optim.gamma' must be in (0, 1], got {o.gamma}")
+    if list(o.milestones) != sorted(set(o.milestones)) or any(x < 1 for x in o.milestones):
+        raise ValueError(
+            f"config key 'optim.milestones': {list(o.milestones)} must be increasing positive epochs"
+        )
+    if o.weight_decay < 0:
+        raise ValueError(f"config key 'optim.weight_decay' must be >= 0, got {o.weight_decay}")
+
+    if t.precision not in PRECISIONS:
+        raise ValueError(f"config key 'trainer.precision': {t.precision!r} is not one of {PRECISIONS}")
+    if t.accelerator not in ACCELERATORS:
+        raise ValueError(f"config key 'trainer.accelerator': {t.accelerator!r} is not one of {ACCELERATORS}")
+    on_cpu = t.accelerator == "cpu" or (t.accelerator == "auto" and not _cuda_available())
+    if t.precision == "16-mixed" and on_cpu:
+        raise ValueError(
+            "config key 'trainer.precision': '16-mixed' needs a GPU (no float16 autocast on CPU); "
+            "use 'bf16-mixed' or '32'"
+        )
+    if t.max_epochs < 1 and t.max_steps < 1:
+        raise ValueError(
+            f"config keys 'trainer.max_epochs'/'max_steps': {t.max_epochs}/{t.max_steps} never train"
+        )
+    if t.max_steps < -1 or t.max_steps == 0:
+        raise ValueError(
+            f"config key 'trainer.max_steps' must be -1 (no limit) or positive, got {t.max_steps}"
+        )
+    parse_max_time(t.max_time)
+    if (
+        isinstance(t.devices, str)
+        and t.devices != "auto"
+        and not re.fullmatch(r"-?\d+|(\d+,)*\d+,?", t.devices)
+    ):
+        raise ValueError(
+            f"config key 'trainer.devices': {t.devices!r} is not 'auto', a count or a list like '0,1'"
+        )
+    if isinstance(t.devices, int) and (t.devices == 0 or t.devices < -1):
+        raise ValueError(f"config key 'trainer.devices' must be -1, 'auto' or >= 1, got {t.devices}")
+    if t.strategy not in ("auto", "ddp", "ddp_spawn", "ddp_find_unused_parameters_true", "single_device"):
+        raise ValueError(
+            f"config key 'trainer.strategy': {t.strategy!r} is not auto, ddp, ddp_spawn or single_device"
+        )
+    if t.num_nodes < 1:
+        raise ValueError(f"config key 'trainer.num_nodes' must be >= 1, got {t.num_nodes}")
+    if t.checkpoint_every_n_steps < 0:
+        raise ValueError(
+            f"config key 'trainer.checkpoint_every_n_steps' must be >= 0, got {t.checkpoint_every_n_steps}"
+        )
+    if t.val_every_n_epochs < 1:
+        raise ValueError(f"config key 'trainer.val_every_n_epochs' must be >= 1, got {t.val_every_n_epochs}")
+    if lg.every_n_steps < 1:
+        raise ValueError(f"config key 'log.every_n_steps' must be >= 1, got {lg.every_n_steps}")
+    if lg.images_every_n_steps < 0 or lg.num_images < 0 or lg.histogram_samples < 0:
+        raise ValueError(
+            "config keys 'log.images_every_n_steps', 'log.num_images', 'log.histogram_samples' must be >= 0"
+        )
+    if lg.histogram_bins < 2 or not lg.histogram_max_error > 0:
+        raise ValueError(
+            f"config keys 'log.histogram_bins'/'histogram_max_error': need >= 2 bins and a positive range, "
+            f"got {lg.histogram_bins}/{lg.histogram_max_error}"
+        )

@@ -1,0 +1,168 @@
+"""Training augmentation of a whole :class:`Sample` (METHOD.md "Training").
+
+- Colour jitter (p = 0.5): brightness, contrast, saturation 0.2, hue 0.1, with ONE set of parameters for
+  every frame of the sample, so the photometric error between frames is not changed by it. The result goes
+  to ``frames_aug``, which only the networks see; the losses compare the un-jittered ``frames``.
+- Horizontal flip (p = 0.5) of every frame, the depth and motion maps, the principal point
+  (``cx' = 1 - cx``) and the poses (mirrored through the camera's y-z plane).
+
+Randomness comes from an explicit generator. :class:`AugmentedDataset` seeds it from
+``(seed, epoch, index)``, so a sample's augmentation does not depend on worker processes or on how
+far a resumed run has got: an interrupted and an uninterrupted run see the same data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import Dataset
+from torchvision.transforms.v2 import functional as TF
+
+from dipe.data.sample import Sample
+from dipe.geometry import flip_intrinsics
+
+__all__ = [
+    "AugmentedDataset",
+    "DrawKey",
+    "JitterParams",
+    "apply_jitter",
+    "augment_sample",
+    "draw_jitter",
+    "flip_sample",
+]
+
+
+@dataclass(frozen=True)
+class JitterParams:
+    """One colour jitter: factors (1 = unchanged), hue shift in turns, and the order the four ops run in."""
+
+    brightness: float = 1.0
+    contrast: float = 1.0
+    saturation: float = 1.0
+    hue: float = 0.0
+    order: tuple[int, ...] = (0, 1, 2, 3)
+
+
+def _uniform(generator: torch.Generator, low: float, high: float) -> float:
+    return float(low + (high - low) * torch.rand((), generator=generator))
+
+
+def draw_jitter(
+    generator: torch.Generator,
+    brightness: float = 0.2,
+    contrast: float = 0.2,
+    saturation: float = 0.2,
+    hue: float = 0.1,
+) -> JitterParams:
+    """Draw factors uniformly in ``[1 - x, 1 + x]`` (hue in ``[-hue, hue]``) and a random order of the ops."""
+    order = tuple(int(i) for i in torch.randperm(4, generator=generator))
+    return JitterParams(
+        brightness=_uniform(generator, 1 - brightness, 1 + brightness),
+        contrast=_uniform(generator, 1 - contrast, 1 + contrast),
+        saturation=_uniform(generator, 1 - saturation, 1 + saturation),
+        hue=_uniform(generator, -hue, hue),
+        order=order,
+    )
+
+
+def apply_jitter(frames: Tensor, params: JitterParams) -> Tensor:
+    """Apply one jitter to all frames ``[F, 3, H, W]`` in [0, 1] -> ``[F, 3, H, W]`` in [0, 1].
+
+    Contrast uses each frame's own mean grey level (torchvision's definition), as jittering the frames
+    one by one with shared factors would.
+    """
+    out = frames
+    for op in params.order:
+        if op == 0 and params.brightness != 1.0:
+            out = TF.adjust_brightness(out, params.brightness)
+        elif op == 1 and params.contrast != 1.0:
+            out = TF.adjust_contrast(out, params.contrast)
+        elif op == 2 and params.saturation != 1.0:
+            out = TF.adjust_saturation(out, params.saturation)
+        elif op == 3 and params.hue != 0.0:
+            out = TF.adjust_hue(out, params.hue)
+    return out.clamp(0.0, 1.0)
+
+
+_MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=torch.float64))
+
+
+def flip_sample(sample: Sample) -> Sample:
+    """Mirror a sample left-right: frames, ``frames_aug``, depth, motion, ``cx`` and the poses.
+
+    Poses ``P`` (camera-to-world ``[F, 4, 4]``) become ``S P S`` with ``S = diag(-1, 1, 1, 1)``: the mirrored
+    world seen by mirrored cameras, so relative motions stay rigid and consistent with the images.
+    """
+
+    def hflip(x: Tensor | None) -> Tensor | None:
+        return None if x is None else x.flip(-1)
+
+    poses = sample.poses
+    if poses is not None:
+        S = _MIRROR.to(poses.dtype)
+        poses = S @ poses @ S
+    return sample.with_(
+        frames=hflip(sample.frames),
+        frames_aug=hflip(sample.frames_aug),
+        depth=hflip(sample.depth),
+        motion=hflip(sample.motion),
+        K_norm=flip_intrinsics(sample.K_norm),
+        poses=poses,
+    )
+
+
+def augment_sample(
+    sample: Sample,
+    generator: torch.Generator,
+    jitter_prob: float = 0.5,
+    flip_prob: float = 0.5,
+) -> Sample:
+    """Jitter (into ``frames_aug``) and flip with the given probabilities.
+
+    ``frames_aug`` is always set (equal to ``frames`` when not jittered) so that every sample of a batch
+    has it. The same number of random draws is made whatever happens, so one seed gives one outcome.
+    """
+    u_jitter = float(torch.rand((), generator=generator))
+    u_flip = float(torch.rand((), generator=generator))
+    params = draw_jitter(generator)
+    frames_aug = apply_jitter(sample.frames, params) if u_jitter < jitter_prob else sample.frames
+    out = sample.with_(frames_aug=frames_aug)
+    if u_flip < flip_prob:
+        out = flip_sample(out)
+    return out
+
+
+@dataclass(frozen=True)
+class DrawKey:
+    """What a training sampler yields: the sample's index and its epoch (they seed augmentation)."""
+
+    index: int
+    epoch: int = 0
+
+
+class AugmentedDataset(Dataset):
+    """Wrap a dataset of :class:`Sample` with :func:`augment_sample`, seeded by ``(seed, epoch, index)``.
+
+    Accepts plain integer indices (epoch 0) or :class:`DrawKey`. Runs in the worker processes.
+    """
+
+    def __init__(
+        self, dataset: Dataset, jitter_prob: float = 0.5, flip_prob: float = 0.5, seed: int = 0
+    ) -> None:
+        self.dataset = dataset
+        self.jitter_prob = float(jitter_prob)
+        self.flip_prob = float(flip_prob)
+        self.seed = int(seed)
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, key: int | DrawKey) -> Sample:
+        key = key if isinstance(key, DrawKey) else DrawKey(int(key), 0)
+        sample = self.dataset[key.index]
+        state = np.random.SeedSequence([self.seed, key.epoch, key.index]).generate_state(2, dtype=np.uint32)
+        generator = torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
+        return augment_sample(sample, generator, self.jitter_prob, self.flip_prob)

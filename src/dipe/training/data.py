@@ -1,0 +1,171 @@
+"""Datasets and loaders of a run: one pipeline for every source that yields :class:`Sample`.
+
+The training sampler is a pure function of ``(seed, epoch, rank)``: each epoch is one permutation,
+split evenly between the processes (full batches only, so every rank takes the same number of steps),
+and a run resumed mid-epoch skips exactly the batches it already trained on. Together with the
+augmentation seeded by ``(seed, epoch, index)`` this makes a resumed run see the same data as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler, Subset
+
+from dipe.config import RunConfig
+from dipe.data.augment import AugmentedDataset, DrawKey
+from dipe.data.registry import build_dataset
+from dipe.data.sample import Batch, collate
+
+__all__ = ["DiPEDataModule", "EpochSampler", "RunDatasets", "build_datasets", "fixed_subset"]
+
+
+class EpochSampler(Sampler[DrawKey]):
+    """Shuffled indices of one rank for the current epoch, as :class:`DrawKey` (index, epoch).
+
+    Each rank gets ``steps_per_epoch * batch_size`` indices; ``skip_batches()`` (called when iteration
+    starts) says how many batches of this epoch were already trained on before a resume.
+    """
+
+    def __init__(
+        self,
+        size: int,
+        batch_size: int,
+        seed: int = 0,
+        shuffle: bool = True,
+        num_replicas: int = 1,
+        rank: int = 0,
+        skip_batches: Callable[[], int] | None = None,
+    ) -> None:
+        if not 0 <= rank < num_replicas:
+            raise ValueError(f"rank {rank} outside 0..{num_replicas - 1}")
+        self.size = size
+        self.batch_size = batch_size
+        self.seed = seed
+        self.shuffle = shuffle
+        self.num_replicas = num_replicas
+        self.rank = rank
+        self.skip_batches = skip_batches
+        self.epoch = 0
+        if self.steps_per_epoch < 1:
+            raise ValueError(
+                f"the training split has {size} samples: too few for one batch of {batch_size} "
+                f"on each of {num_replicas} process(es)"
+            )
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.size // (self.batch_size * self.num_replicas)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def epoch_indices(self, epoch: int) -> list[int]:
+        """This rank's indices of ``epoch`` in order (a pure function of seed, epoch and rank)."""
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 100_003 + epoch)
+            order = torch.randperm(self.size, generator=g).tolist()
+        else:
+            order = list(range(self.size))
+        used = self.steps_per_epoch * self.batch_size * self.num_replicas
+        return order[self.rank : used : self.num_replicas]
+
+    def __iter__(self) -> Iterator[DrawKey]:
+        indices = self.epoch_indices(self.epoch)
+        skip = 0
+        if self.skip_batches is not None:
+            skip = min(max(int(self.skip_batches()), 0), self.steps_per_epoch)
+        for i in indices[skip * self.batch_size :]:
+            yield DrawKey(i, self.epoch)
+
+    def __len__(self) -> int:
+        return self.steps_per_epoch * self.batch_size
+
+
+def fixed_subset(dataset: Dataset, max_samples: int) -> Dataset:
+    """``max_samples`` evenly spaced samples (all when 0 or more than there are): the same every epoch."""
+    n = len(dataset)  # type: ignore[arg-type]
+    if max_samples <= 0 or max_samples >= n:
+        return dataset
+    idx = torch.linspace(0, n - 1, max_samples).round().long().unique().tolist()
+    return Subset(dataset, idx)
+
+
+@dataclass
+class RunDatasets:
+    """The training split (not yet augmented) and the fixed validation samples (None: no validation)."""
+
+    train: Dataset
+    val: Dataset | None
+
+
+def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
+    """Construct and validate both splits up front, so that bad paths fail before any training."""
+    d = config.data
+    train = build_dataset(d.dataset, d.root, d.train_split, d.offsets, d.height, d.width, d.options)
+    val = None
+    if with_val and d.val_split:
+        val = build_dataset(d.dataset, d.root, d.val_split, d.offsets, d.height, d.width, d.options)
+        val = fixed_subset(val, d.val_max_samples)
+    return RunDatasets(train=train, val=val)
+
+
+class DiPEDataModule(L.LightningDataModule):
+    """Loaders over prepared datasets: augmentation in the workers, pinned memory on GPUs."""
+
+    def __init__(self, config: RunConfig, datasets: RunDatasets) -> None:
+        super().__init__()
+        self.config = config
+        self.datasets = datasets
+
+    def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
+        return batch.to(device, non_blocking=True) if isinstance(batch, Batch) else batch
+
+    def _skip_batches(self) -> int:
+        trainer = self.trainer
+        if trainer is None:
+            return 0
+        steps = self._sampler.steps_per_epoch
+        return trainer.global_step - trainer.current_epoch * steps
+
+    def _loader_kwargs(self, batch_size: int) -> dict:
+        d = self.config.data
+        workers = d.num_workers
+        return dict(
+            batch_size=batch_size,
+            num_workers=workers,
+            collate_fn=collate,
+            pin_memory=d.pin_memory and torch.cuda.is_available(),
+            persistent_workers=workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        d = self.config.data
+        trainer = self.trainer
+        world = trainer.world_size if trainer is not None else 1
+        rank = trainer.global_rank if trainer is not None else 0
+        dataset: Dataset = self.datasets.train
+        if d.augment:
+            dataset = AugmentedDataset(dataset, d.jitter_prob, d.flip_prob, seed=self.config.trainer.seed)
+        self._sampler = EpochSampler(
+            len(self.datasets.train),  # type: ignore[arg-type]
+            d.batch_size,
+            seed=self.config.trainer.seed,
+            num_replicas=world,
+            rank=rank,
+            skip_batches=self._skip_batches,
+        )
+        return DataLoader(dataset, sampler=self._sampler, drop_last=True, **self._loader_kwargs(d.batch_size))
+
+    def val_dataloader(self) -> DataLoader | list:
+        if self.datasets.val is None:
+            return []
+        kwargs = self._loader_kwargs(self.config.data.val_batch_size)
+        kwargs["num_workers"] = min(kwargs["num_workers"], 2)
+        kwargs["persistent_workers"] = kwargs["num_workers"] > 0
+        return DataLoader(self.datasets.val, shuffle=False, **kwargs)

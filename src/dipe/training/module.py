@@ -1,0 +1,180 @@
+"""The Lightning module: networks, optimiser and schedule; each step is :func:`compute_losses`.
+
+Checkpoints written by Lightning carry, besides weights, optimiser, scheduler and loop state, the run's
+config as a plain dict (``"dipe_config"``) and the package version (``"dipe_version"``), so that
+inference needs nothing but the file.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from dipe import __version__
+from dipe.config import RunConfig, config_from_dict, config_to_dict
+from dipe.data.sample import Batch
+from dipe.geometry import disp_to_depth
+from dipe.training.step import StepOutput, compute_losses
+
+__all__ = [
+    "DiPEModule",
+    "NonFiniteLossError",
+    "build_networks",
+    "median_scaled_depth_metrics",
+    "step_scalars",
+]
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite: training stops; the last good checkpoint stays on disk."""
+
+
+def build_networks(
+    config: RunConfig, pretrained: str | None = None
+) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """Depth and pose networks of a run (``pretrained`` overrides the config: "scratch" to load)."""
+    from dipe.models import DepthNet, PoseNet
+
+    weights = config.model.pretrained if pretrained is None else pretrained
+    depth_net = DepthNet(
+        num_layers=config.model.num_layers, pretrained=weights, num_scales=config.objective.num_scales
+    )
+    pose_net = PoseNet(
+        mode=config.model.pose_mode,
+        num_frames=len(config.data.offsets),
+        num_layers=config.model.pose_num_layers,
+        pretrained=weights,
+    )
+    return depth_net, pose_net
+
+
+def step_scalars(out: StepOutput) -> dict[str, Tensor]:
+    """Detached scalars of one step, named for TensorBoard: losses per scale and mask kept-fractions."""
+    o = out.objective
+    scalars: dict[str, Tensor] = {"loss": out.loss.detach()}
+    for r, (pe, es) in enumerate(zip(o.photometric, o.smoothness, strict=False)):
+        scalars[f"photometric/scale{r}"] = pe.detach()
+        scalars[f"smoothness/scale{r}"] = es.detach()
+    for name, per_scale in o.mask_fractions.items():
+        for r, frac in enumerate(per_scale):
+            scalars[f"mask_{name}/scale{r}"] = frac.detach()
+    return scalars
+
+
+def median_scaled_depth_metrics(
+    gt: Tensor, disp: Tensor, min_depth: float, max_depth: float, eval_max_depth: float = 80.0
+) -> dict[str, Tensor]:
+    """Per-image depth metrics with median scaling: ``gt [B, 1, H', W']`` (0 = none), ``disp [B, 1, H, W]``.
+
+    The prediction is resized to the ground truth's size, scaled by ``median(gt)/median(pred)`` per image,
+    clamped to ``[1e-3, eval_max_depth]``; only ``1e-3 < gt < eval_max_depth`` counts. Returns ``[B]``
+    tensors (NaN for an image without valid ground truth).
+    """
+    _, depth = disp_to_depth(disp.float(), min_depth, max_depth)
+    depth = F.interpolate(depth, size=gt.shape[-2:], mode="bilinear", align_corners=False)
+    names = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+    rows: dict[str, list[Tensor]] = {n: [] for n in names}
+    for g, p in zip(gt.float(), depth, strict=False):
+        valid = (g > 1e-3) & (g < eval_max_depth)
+        if not bool(valid.any()):
+            for n in names:
+                rows[n].append(torch.tensor(float("nan")))
+            continue
+        g, p = g[valid], p[valid]
+        p = (p * (g.median() / p.median())).clamp(1e-3, eval_max_depth)
+        ratio = torch.maximum(g / p, p / g)
+        rows["abs_rel"].append(((g - p).abs() / g).mean())
+        rows["sq_rel"].append(((g - p) ** 2 / g).mean())
+        rows["rmse"].append(((g - p) ** 2).mean().sqrt())
+        rows["rmse_log"].append(((g.log() - p.log()) ** 2).mean().sqrt())
+        for n, k in (("a1", 1), ("a2", 2), ("a3", 3)):
+            rows[n].append((ratio < 1.25**k).float().mean())
+    return {n: torch.stack(v) for n, v in rows.items()}
+
+
+class DiPEModule(L.LightningModule):
+    """Depth and pose networks trained with the DiPE objective."""
+
+    def __init__(self, config: RunConfig | dict[str, Any], pretrained: str | None = None) -> None:
+        super().__init__()
+        self.config = config if isinstance(config, RunConfig) else config_from_dict(config)
+        self.depth_net, self.pose_net = build_networks(self.config, pretrained)
+        # The loop checks the loss once per step; the networks' own finiteness checks would sync again.
+        for net in (self.depth_net, self.pose_net):
+            if hasattr(net, "validate"):
+                net.validate = False
+        self.last_step: StepOutput | None = None
+        self._last_finite: dict[str, Tensor] = {}
+
+    @property
+    def pretrained_source(self) -> str:
+        return str(getattr(self.depth_net, "pretrained_source", "unknown"))
+
+    # -- steps ------------------------------------------------------------------------------------
+
+    def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
+        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective)
+        scalars = step_scalars(out)
+        if not bool(torch.isfinite(out.loss)):
+            last = {
+                k: round(float(v), 6) for k, v in self._last_finite.items() if "/" not in k or "scale0" in k
+            }
+            raise NonFiniteLossError(
+                f"loss is {float(out.loss)} at step {self.global_step} (epoch {self.current_epoch}, "
+                f"batch {batch_idx}: {batch.names[:4]}); last finite values: {last or 'none (first step)'}; "
+                "training stopped, the last good checkpoint is kept"
+            )
+        self._last_finite = scalars
+        self.last_step = out
+        n = len(batch)
+        self.log("train/loss", scalars["loss"], prog_bar=True, batch_size=n)
+        for key, value in scalars.items():
+            if key != "loss":
+                self.log(f"train/{key}", value, batch_size=n)
+        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=n)
+        return out.loss
+
+    def validation_step(self, batch: Batch, batch_idx: int) -> None:
+        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective)
+        n = len(batch)
+        self.log("val/loss", out.loss, prog_bar=True, batch_size=n, sync_dist=True)
+        self.log("val/photometric", out.objective.photometric[0], batch_size=n, sync_dist=True)
+        if batch.depth is not None:
+            o = self.config.objective
+            metrics = median_scaled_depth_metrics(
+                batch.depth, out.disps[0], o.min_depth, o.max_depth, self.config.data.eval_max_depth
+            )
+            valid = torch.isfinite(metrics["abs_rel"])
+            if bool(valid.any()):
+                for name, values in metrics.items():
+                    self.log(
+                        f"val/{name}",
+                        values[valid].mean(),
+                        batch_size=int(valid.sum()),
+                        sync_dist=True,
+                        prog_bar=name == "abs_rel",
+                    )
+
+    # -- optimiser and checkpoint -------------------------------------------------------------------
+
+    def configure_optimizers(self) -> dict:
+        o = self.config.optim
+        optimiser = torch.optim.Adam(
+            self.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay
+        )
+        scheduler = torch.optim.lr_scheduler.MultiStepLR(
+            optimiser, milestones=list(o.milestones), gamma=o.gamma
+        )
+        # interval "epoch": Lightning steps it at the END of each epoch, so epochs 0-14 run at lr.
+        return {
+            "optimizer": optimiser,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "epoch", "frequency": 1},
+        }
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["dipe_config"] = config_to_dict(self.config)
+        checkpoint["dipe_version"] = __version__

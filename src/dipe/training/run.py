@@ -1,0 +1,211 @@
+"""Run a training from a :class:`RunConfig`: check everything, build the Lightning trainer, fit.
+
+Run folder layout (``config.run_dir``): ``config.yaml``, ``checkpoints/last.ckpt`` and
+``checkpoints/epoch=EE-step=SSSSSS.ckpt``, ``tb/`` (TensorBoard), ``figures/``, ``metrics.jsonl``.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dipe.config import RunConfig, config_from_dict, parse_max_time, save_config
+
+__all__ = ["TrainResult", "resolve_resume", "train"]
+
+
+@dataclass
+class TrainResult:
+    """Where the run is and how far it got."""
+
+    run_dir: Path
+    last_checkpoint: Path
+    global_step: int
+    epoch: int
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+def resolve_resume(resume: str | os.PathLike | None, run_dir: Path) -> Path | None:
+    """``"last"`` -> ``<run>/checkpoints/last.ckpt``; a path -> itself; each must exist."""
+    if resume is None or str(resume) == "":
+        return None
+    path = run_dir / "checkpoints" / "last.ckpt" if str(resume) == "last" else Path(resume)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint to resume from not found: {path}")
+    return path
+
+
+def _accelerator(config: RunConfig) -> str:
+    acc = config.trainer.accelerator
+    if acc == "auto":
+        return "gpu" if torch.cuda.is_available() else "cpu"
+    return acc
+
+
+def _devices(config: RunConfig) -> int | str:
+    d = config.trainer.devices
+    if isinstance(d, str) and d != "auto" and d.lstrip("-").isdigit():
+        return int(d)
+    if d == "auto" and _accelerator(config) == "cpu":
+        return 1  # "auto" on CPU would mean one process; say so explicitly
+    return d
+
+
+def train(config: RunConfig, resume: str | os.PathLike | None = None, printer=print) -> TrainResult:
+    """Train (or continue) the run described by ``config``; returns where it ended.
+
+    Every check that can fail (paths, splits, sizes, precision, resume file) happens before the first step.
+    """
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    from dipe.training.callbacks import (
+        AtomicCheckpointIO,
+        EpochSummary,
+        ErrorHistograms,
+        FinalCheckpoint,
+        ImageLogger,
+        MetricsFile,
+        Throughput,
+    )
+    from dipe.training.data import DiPEDataModule, build_datasets
+    from dipe.training.module import DiPEModule
+
+    config = config_from_dict(_as_dict(config))  # re-validate: a config edited in code is checked too
+    run_dir = config.run_dir
+    ckpt_path = resolve_resume(resume, run_dir)
+    t = config.trainer
+    accelerator = _accelerator(config)
+    if t.precision == "16-mixed" and accelerator == "cpu":
+        raise ValueError(
+            "config key 'trainer.precision': '16-mixed' needs a GPU; use 'bf16-mixed' or '32' on CPU"
+        )
+
+    datasets = build_datasets(config)
+    n_val = len(datasets.val) if datasets.val is not None else 0  # type: ignore[arg-type]
+
+    L.seed_everything(t.seed, workers=True, verbose=False)
+    module = DiPEModule(config)
+
+    ckpt_dir = run_dir / "checkpoints"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    save_config(config, run_dir / "config.yaml")
+
+    name_pattern = "epoch={epoch:02d}-step={step:06d}"
+    callbacks: list[Any] = [
+        ModelCheckpoint(
+            dirpath=ckpt_dir,
+            filename=name_pattern,
+            save_top_k=-1,
+            every_n_epochs=1,
+            save_last="link",
+            auto_insert_metric_name=False,
+            save_on_train_epoch_end=True,
+        ),
+    ]
+    if t.checkpoint_every_n_steps:
+        callbacks.append(
+            ModelCheckpoint(
+                dirpath=ckpt_dir,
+                filename=name_pattern,
+                save_top_k=-1,
+                every_n_train_steps=t.checkpoint_every_n_steps,
+                save_last="link",
+                auto_insert_metric_name=False,
+            )
+        )
+    throughput = Throughput()
+    callbacks += [
+        throughput,
+        MetricsFile(run_dir / "metrics.jsonl", config.log.every_n_steps),
+        ErrorHistograms(
+            datasets.val,
+            run_dir / "figures",
+            config.log.histogram_samples,
+            config.log.histogram_bins,
+            config.log.histogram_max_error,
+        ),
+        EpochSummary(throughput, printer=printer),
+        FinalCheckpoint(ckpt_dir / "last.ckpt"),
+    ]
+    if config.log.images_every_n_steps and config.log.tensorboard:
+        callbacks.append(ImageLogger(config.log.images_every_n_steps, config.log.num_images))
+    if t.progress_bar:
+        callbacks.append(TQDMProgressBar(refresh_rate=1))
+    loggers = (
+        [TensorBoardLogger(save_dir=str(run_dir), name="tb", version="")] if config.log.tensorboard else False
+    )
+
+    deterministic: bool | str = False
+    if t.deterministic:
+        # grid_sample's backward has no deterministic CUDA kernel: warn there instead of failing.
+        deterministic = True if accelerator == "cpu" else "warn"
+
+    trainer = L.Trainer(
+        accelerator=accelerator,
+        devices=_devices(config),
+        num_nodes=t.num_nodes,
+        strategy=t.strategy,
+        precision=t.precision,
+        max_epochs=t.max_epochs,
+        max_steps=t.max_steps,
+        max_time=parse_max_time(t.max_time),
+        deterministic=deterministic,
+        logger=loggers,
+        callbacks=callbacks,
+        plugins=[AtomicCheckpointIO()],
+        log_every_n_steps=config.log.every_n_steps,
+        check_val_every_n_epoch=t.val_every_n_epochs,
+        limit_val_batches=1.0 if n_val else 0,
+        num_sanity_val_steps=0,
+        enable_progress_bar=t.progress_bar,
+        enable_model_summary=False,
+        use_distributed_sampler=False,  # the sampler shards by rank itself (see dipe.training.data)
+        default_root_dir=str(run_dir),
+    )
+    if trainer.is_global_zero:
+        per_process = config.data.batch_size
+        printer(f"dipe train: run {config.name!r} in {run_dir}")
+        printer(
+            f"  device: {accelerator} x {trainer.num_devices} device(s) x {trainer.num_nodes} node(s), "
+            f"strategy {t.strategy}, precision {t.precision}" + (", deterministic" if t.deterministic else "")
+        )
+        printer(
+            f"  data: {config.data.dataset} at {config.data.root}: {len(datasets.train)} training samples "
+            f"({config.data.train_split}), {n_val} validation samples ({config.data.val_split}), "
+            f"{config.data.width}x{config.data.height}, offsets {list(config.data.offsets)}"
+        )
+        printer(
+            f"  batch: {per_process} per process, {per_process * trainer.world_size} in all; "
+            f"{config.data.num_workers} loader workers"
+        )
+        source = module.pretrained_source
+        printer(
+            "  ImageNet weights: " + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch")
+        )
+        if ckpt_path is not None:
+            printer(f"  resuming from {ckpt_path}")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+        warnings.filterwarnings("ignore", message=".*`isinstance\\(treespec, LeafSpec\\)`.*")
+        trainer.fit(module, datamodule=DiPEDataModule(config, datasets), ckpt_path=ckpt_path)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+    return TrainResult(
+        run_dir=run_dir,
+        last_checkpoint=ckpt_dir / "last.ckpt",
+        global_step=trainer.global_step,
+        epoch=trainer.current_epoch,
+        metrics=metrics,
+    )
+
+
+def _as_dict(config: RunConfig) -> dict:
+    from dipe.config import config_to_dict
+
+    return config_to_dict(config)

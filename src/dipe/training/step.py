@@ -1,0 +1,57 @@
+"""The training step in one place: a batch -> networks -> view synthesis -> the DiPE objective.
+
+Everything the loss needs happens here and nowhere else (the Lightning module, the tests and the
+benchmarks all call :func:`compute_losses`): the networks see the colour-jittered frames
+(``batch.network_frames``), the objective compares the un-jittered ones, and the image pyramid is built
+on the batch's device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from dipe.data.sample import Batch
+from dipe.objective import ObjectiveConfig, ObjectiveOutput, dipe_objective, image_pyramid
+
+__all__ = ["StepOutput", "compute_losses"]
+
+
+@dataclass
+class StepOutput:
+    """What one step produced.
+
+    Attributes:
+        loss: the scalar objective (Eq. 12), with gradients.
+        objective: its breakdown per scale, masks and warped views (detached).
+        disps: the depth network's sigmoid outputs ``[B, 1, H/2^r, W/2^r]`` per scale.
+        T_target_to_source: ``[B, S, 4, 4]`` in the order of ``batch.source_offsets``.
+    """
+
+    loss: Tensor
+    objective: ObjectiveOutput
+    disps: list[Tensor]
+    T_target_to_source: Tensor
+
+
+def compute_losses(
+    batch: Batch, depth_net: nn.Module, pose_net: nn.Module, config: ObjectiveConfig
+) -> StepOutput:
+    """Forward both networks on ``batch`` (already on its device) and evaluate the objective.
+
+    ``batch.frames``: ``[B, F, 3, H, W]`` in the order of ``batch.offsets`` (target included).
+    """
+    target_index = batch.target_index
+    network_frames = batch.network_frames
+    disps = depth_net(network_frames[:, target_index])
+    pose = pose_net(network_frames, batch.offsets)
+    # The objective runs in float32 even under mixed precision: sampling coordinates, SSIM and the
+    # mask statistics lose too much in bfloat16.
+    with torch.autocast(device_type=batch.frames.device.type, enabled=False):
+        disps32 = [d.float() for d in disps]
+        T = pose.T_target_to_source.float()
+        pyramid = image_pyramid(batch.frames.float(), config.num_scales)
+        objective = dipe_objective(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
+    return StepOutput(loss=objective.loss, objective=objective, disps=disps32, T_target_to_source=T)
