@@ -1,0 +1,6 @@
+# Monodepth2 for comparison: the baseline's masks with full-resolution multi-scale (every scale's
+# disparity upsampled to 640x192, weight 1).
+base: ablation_dipe.yaml
+objective:
+  outlier_mask: false
+  multiscale: full_resolution

@@ -1,0 +1,9 @@
+# The synthetic benchmark at full size (`dipe synth --preset full OUT`: 640x192), paper schedule.
+# Usage: dipe train --config configs/synth_full.yaml --data.root OUT
+base: kitti_eigen_zhou.yaml
+data:
+  dataset: synth
+  root: data/synth_full
+  train_split: train
+  val_split: val
+  eval_max_depth: 80.0

@@ -1,0 +1,121 @@
+"""``dipe train --config CONFIG.yaml [--section.key value ...]``: thin; see :func:`dipe.training.train`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+# short flag -> dotted config key
+_SHORT = {
+    "devices": "trainer.devices",
+    "accelerator": "trainer.accelerator",
+    "strategy": "trainer.strategy",
+    "precision": "trainer.precision",
+    "max_steps": "trainer.max_steps",
+    "max_time": "trainer.max_time",
+    "seed": "trainer.seed",
+    "out": "out",
+    "name": "name",
+}
+
+
+class _OverrideParser(argparse.ArgumentParser):
+    """Collects ``--section.key value`` pairs into ``args.overrides``; other unknown flags stay errors."""
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        namespace, extras = super().parse_known_args(args, namespace)
+        dotted: list[str] = []
+        rest: list[str] = []
+        i = 0
+        while i < len(extras):
+            arg = extras[i]
+            if arg.startswith("--") and "." in arg.split("=", 1)[0]:
+                dotted.append(arg)
+                if "=" not in arg and i + 1 < len(extras):
+                    dotted.append(extras[i + 1])
+                    i += 1
+            else:
+                rest.append(arg)
+            i += 1
+        namespace.overrides = list(getattr(namespace, "overrides", None) or []) + dotted
+        return namespace, rest
+
+
+def register(subparsers) -> None:
+    previous = subparsers._parser_class
+    subparsers._parser_class = _OverrideParser
+    try:
+        p = subparsers.add_parser(
+            "train",
+            help="train depth and pose networks from a YAML config",
+            description="Train DiPE. Any config key can be overridden: --data.root DIR --objective.outlier_mask false.",
+            allow_abbrev=False,
+        )
+    finally:
+        subparsers._parser_class = previous
+    p.add_argument("--config", type=Path, help="run config (YAML); configs/ has the paper's settings")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--resume", help="'last' (this run's checkpoints/last.ckpt) or a checkpoint path")
+    p.add_argument("--devices", help="number of devices or 'auto'")
+    p.add_argument("--accelerator", help="cpu, gpu or auto")
+    p.add_argument("--strategy", help="auto or ddp")
+    p.add_argument("--precision", help="32, 16-mixed (GPU), bf16-mixed")
+    p.add_argument("--max-steps", dest="max_steps", type=int)
+    p.add_argument("--max-time", dest="max_time", help="DD:HH:MM:SS or seconds")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resumes)")
+    p.add_argument("--out", help="run folder (default runs/<config name>)")
+    p.add_argument("--name", help="run name")
+    p.set_defaults(func=run, overrides=[])
+
+
+def resolve_config(args: argparse.Namespace):
+    """The RunConfig the arguments describe (file <- dotted overrides <- short flags)."""
+    import yaml
+
+    from dipe.config import apply_overrides, config_from_dict, load_config, parse_overrides
+
+    overrides = parse_overrides(args.overrides)
+    for flag, key in _SHORT.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[key] = yaml.safe_load(str(value)) if flag in ("devices",) else value
+    if args.deterministic:
+        overrides["trainer.deterministic"] = True
+    if args.config is not None:
+        return load_config(args.config, overrides)
+    if args.resume and args.resume != "last":  # continue a run from its checkpoint alone
+        import torch
+
+        ckpt_path = Path(args.resume)
+        if not ckpt_path.is_file():
+            raise FileNotFoundError(f"checkpoint to resume from not found: {ckpt_path}")
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if "dipe_config" not in ckpt:
+            raise ValueError(f"{ckpt_path}: not a dipe training checkpoint (no 'dipe_config')")
+        return config_from_dict(apply_overrides(ckpt["dipe_config"], overrides))
+    if args.resume == "last" and "out" in overrides:
+        saved = Path(overrides["out"]) / "config.yaml"
+        if saved.is_file():
+            return load_config(saved, overrides)
+    return load_config(None, overrides)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = resolve_config(args)
+    if args.print_config:
+        from dipe.config import config_to_yaml
+
+        sys.stdout.write(config_to_yaml(config))
+        return 0
+    from dipe.training import train
+    from dipe.training.module import NonFiniteLossError
+
+    try:
+        result = train(config, resume=args.resume)
+    except NonFiniteLossError as exc:
+        print(f"dipe train: stopped: {exc}", file=sys.stderr)
+        return 1
+    print(f"dipe train: done at step {result.global_step} (epoch {result.epoch}); last checkpoint {result.last_checkpoint}")
+    return 0
