@@ -13,3 +13,8 @@ __all__ = [
     "write_calib",
     "write_poses",
 ]
+
+# Split files (issue 5).
+from dipe.data.splits import SplitEntry, read_split  # noqa: E402
+
+__all__ += ["SplitEntry", "read_split"]
