@@ -5,7 +5,7 @@ camera poses and per-pixel motion labels (static, same-direction, oncoming, othe
 """
 
 from dipe.synth.config import SPLITS, SynthConfig, parse_size
-from dipe.synth.generate import GENERATOR_VERSION, generate, intrinsics, render_sequence, sequence_scene
+from dipe.synth.generator import GENERATOR_VERSION, generate, intrinsics, render_sequence, sequence_scene
 
 __all__ = [
     "GENERATOR_VERSION",
