@@ -27,6 +27,8 @@ def check_images(
 
     ``layout`` is the expected shape in words, e.g. ``"[B, 3, H, W]"``; its length fixes ``x.ndim``.
     """
+    if torch.jit.is_tracing():
+        return  # traced sizes are tensors: each comparison would warn; the trace fixes the shape anyway
     ndim = len(layout.strip("[]").split(","))
     if not isinstance(x, Tensor):
         raise ValueError(f"{name} must be a tensor {layout}, got {type(x).__name__}")

@@ -151,6 +151,8 @@ class PoseNet(nn.Module):
             offsets = tuple(int(o) for o in offsets)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"offsets must be a tuple of ints, got {offsets!r}") from exc
+        if torch.jit.is_tracing():
+            return offsets  # see check_images: no shape comparisons on traced sizes
         F = frames.shape[1]
         if len(offsets) != F:
             raise ValueError(f"{len(offsets)} offsets {offsets} for frames of shape {tuple(frames.shape)}")
