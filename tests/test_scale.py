@@ -115,3 +115,21 @@ def test_nan_depth_is_an_error():
 def test_too_few_points():
     with pytest.raises(ValueError, match="too few"):
         fit_ground_plane(np.ones((5, 3)))
+
+
+def test_synthetic_benchmark_ground_truth_divided_by_random_factors():
+    """On ``dipe.synth`` test frames (camera 1.65 m, kerbs, pavements, parked and moving cars) the fit
+    recovers a random per-frame factor from the ground-truth depth: median error under 5% (the brief),
+    in practice under 1% (the rest is the generator's +-1 cm camera-height wobble)."""
+    synth = pytest.importorskip("dipe.synth")
+    config = synth.SynthConfig.preset("tiny")
+    K_synth = synth.intrinsics(config)
+    rng = np.random.default_rng(0)
+    errors = []
+    for frame in synth.render_sequence(config, "test", 0):
+        factor = float(np.exp(rng.uniform(math.log(0.1), math.log(10))))
+        # sky has depth 0: dropped by the fit
+        scale, _ = camera_height_scale(frame.depth / factor, K_synth, config.camera_height)
+        errors.append(abs(scale / factor - 1))
+    assert len(errors) == config.test_frames
+    assert float(np.median(errors)) < 0.01, errors

@@ -69,7 +69,7 @@ def _residuals(rays: np.ndarray, depth: np.ndarray, w: np.ndarray) -> np.ndarray
 
 def fit_ground_plane(
     points: np.ndarray,
-    threshold: float = 0.05,
+    threshold: float = 0.02,
     max_tilt_deg: float = 20.0,
     iterations: int = 300,
     max_points: int = 20000,
@@ -112,7 +112,9 @@ def fit_ground_plane(
     counts = (_residuals(rays[sub], depth[sub], w) < threshold).sum(1)
     best = w[int(np.argmax(counts))]
 
-    for _ in range(3):  # refine on the inliers, which may change the inlier set
+    # Refine by least squares on the inliers (which may change the inlier set). The band stays narrow:
+    # a kerb or pavement 12 cm above the road is 7% off the plane, and a wider band lets it tilt the fit.
+    for _ in range(3):
         inliers = _residuals(rays, depth, best[None])[0] < threshold
         if inliers.sum() < 3:
             break
@@ -135,7 +137,7 @@ def camera_height_scale(
     K: np.ndarray,
     camera_height: float,
     rows: float = 0.4,
-    threshold: float = 0.05,
+    threshold: float = 0.02,
     max_tilt_deg: float = 20.0,
     iterations: int = 300,
     min_inlier_fraction: float = 0.1,
