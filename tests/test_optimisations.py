@@ -1,0 +1,115 @@
+"""Every speed-up keeps the loss of a fixed batch equal to the plain, unoptimised computation.
+
+The reference below is Eq. 12 written the slow, obvious way: one source view at a time, identity errors
+recomputed wherever they are needed, the disparity upsampled per view, no caching.
+"""
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from dipe.data.sample import Batch
+from dipe.geometry import disp_to_depth, scale_intrinsics, warp
+from dipe.models import DepthNet, PoseNet
+from dipe.objective import ObjectiveConfig, dipe_objective, image_pyramid
+from dipe.photometric import photometric_error, smoothness_loss
+from dipe.training.step import compute_losses
+
+OFFSETS = (0, -1, 1)
+
+
+def reference_loss(frames: torch.Tensor, offsets, disps, T, K_norm, cfg: ObjectiveConfig) -> torch.Tensor:
+    B, Fr, _, H, W = frames.shape
+    t = offsets.index(0)
+    srcs = [i for i, o in enumerate(offsets) if o != 0]
+    total = 0.0
+    for r in range(cfg.num_scales):
+        # Each level from the full-resolution frames directly (2^r x 2^r block means).
+        level = frames if r == 0 else F.avg_pool2d(frames.reshape(B * Fr, 3, H, W), 2**r).reshape(B, Fr, 3, H >> r, W >> r)
+        if cfg.multiscale == "full_resolution":
+            imgs, disp = frames, F.interpolate(disps[r], size=(H, W), mode="bilinear", align_corners=False)
+        else:
+            imgs, disp = level, disps[r]
+        h, w = imgs.shape[-2:]
+        depth = disp_to_depth(disp, cfg.min_depth, cfg.max_depth)[1]
+        K = scale_intrinsics(K_norm, w, h)
+        target = imgs[:, t]
+        errors, keep = [], []
+        for j, s in enumerate(srcs):
+            warped, grid = warp(imgs[:, s], depth, T[:, j], K)
+            e = photometric_error(warped, target, cfg.ssim_weight)
+            m = torch.ones_like(e, dtype=torch.bool)
+            if cfg.in_image_mask:
+                m &= (grid.abs() <= 1).all(-1)[:, None]
+            if cfg.auto_mask:
+                m &= e.detach() < photometric_error(imgs[:, s], target, cfg.ssim_weight)
+            errors.append(e)
+            keep.append(m)
+        stacked = torch.stack([e.detach() for e in errors], 1)
+        for b in range(B):  # outlier statistics per sample, over all its views
+            if cfg.outlier_mask:
+                mu, sigma = stacked[b].mean(), stacked[b].std()
+                for j in range(len(srcs)):
+                    e = errors[j][b].detach()
+                    keep[j][b] &= (e > mu - cfg.outlier_lower * sigma) & (e < mu + cfg.outlier_upper * sigma)
+        if cfg.min_reprojection:
+            minimum = stacked.min(1).values
+            keep = [k & (e.detach() <= minimum) for k, e in zip(keep, errors)]
+        pe = sum((e * k).sum() / (k.sum() + 1e-7) for e, k in zip(errors, keep))
+        weight = cfg.scale_factor**r if cfg.multiscale == "weighted" else 1.0
+        smooth = smoothness_loss(disps[r], level[:, t])
+        total = total + cfg.photometric_weight * weight * pe + cfg.smoothness_weight * cfg.smoothness_factor**r * smooth
+    return total / cfg.num_scales
+
+
+def _batch(B=2, H=64, W=96, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.rand(B, 3, 3, H // 4, W // 4, generator=g)
+    frames = F.interpolate(frames.flatten(0, 1), size=(H, W), mode="bilinear").view(B, 3, 3, H, W)
+    K = torch.tensor([[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1.0]]).repeat(B, 1, 1)
+    return frames, K
+
+
+@pytest.mark.parametrize("mode", ["weighted", "full_resolution", "plain"])
+@pytest.mark.parametrize("outlier", [True, False])
+def test_batched_objective_equals_per_view_reference(mode, outlier):
+    frames, K = _batch()
+    g = torch.Generator().manual_seed(1)
+    disps = [torch.rand(2, 1, 64 >> r, 96 >> r, generator=g) * 0.3 + 0.02 for r in range(4)]
+    T = torch.eye(4).repeat(2, 2, 1, 1)
+    T[:, 0, :3, 3] = torch.tensor([0.05, 0.0, -0.4])
+    T[:, 1, :3, 3] = torch.tensor([-0.05, 0.01, 0.4])
+    cfg = ObjectiveConfig(multiscale=mode, outlier_mask=outlier)
+    fast = dipe_objective(image_pyramid(frames, 4), OFFSETS, disps, T, K, cfg).loss
+    slow = reference_loss(frames, OFFSETS, disps, T, K, cfg)
+    assert abs(fast.item() - slow.item()) <= 1e-5 * abs(slow.item())
+
+
+def _nets():
+    torch.manual_seed(0)
+    return DepthNet(pretrained=None), PoseNet(mode="pairs", num_frames=3, pretrained=None)
+
+
+def test_training_step_loss_equals_reference_and_channels_last_changes_nothing():
+    frames, K = _batch()
+    batch = Batch(frames=frames, offsets=OFFSETS, K_norm=K)
+    depth_net, pose_net = _nets()
+    cfg = ObjectiveConfig()
+    out = compute_losses(batch, depth_net, pose_net, cfg)
+    slow = reference_loss(frames, OFFSETS, out.disps, out.T_target_to_source, K, cfg)
+    assert abs(out.loss.item() - slow.item()) <= 1e-5 * abs(slow.item())
+    depth_net.to(memory_format=torch.channels_last)
+    pose_net.to(memory_format=torch.channels_last)
+    cl = compute_losses(batch, depth_net, pose_net, cfg).loss
+    assert abs(cl.item() - out.loss.item()) <= 1e-5 * abs(out.loss.item())
+
+
+def test_bf16_autocast_loss_within_one_percent_of_fp32():
+    frames, K = _batch()
+    batch = Batch(frames=frames, offsets=OFFSETS, K_norm=K)
+    depth_net, pose_net = _nets()
+    cfg = ObjectiveConfig()
+    fp32 = compute_losses(batch, depth_net, pose_net, cfg).loss.item()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        bf16 = compute_losses(batch, depth_net, pose_net, cfg).loss.item()
+    assert abs(bf16 - fp32) <= 0.01 * abs(fp32)
