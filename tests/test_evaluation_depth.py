@@ -140,3 +140,13 @@ def test_motion_label_loader_names_the_missing_file(tmp_path):
     assert load(0).shape == (3, 4)
     with pytest.raises(FileNotFoundError, match="002.png"):
         motion_label_loader(tmp_path, 2)
+
+
+def test_real_eigen_motion_labels_load():
+    from conftest import shared_data
+
+    folder = shared_data("kitti_eigen_motion_labels")
+    load = motion_label_loader(folder, 697)
+    labels = load(0)
+    assert labels.shape == (375, 1242) and set(np.unique(labels)) <= {0, 1, 2, 3, 4, 5}
+    assert (labels > 0).any()

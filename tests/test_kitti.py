@@ -243,3 +243,19 @@ def _save_overlay(image_path, depth, out):
     ax.axis("off")
     fig.savefig(out)
     plt.close(fig)
+
+
+def test_improved_ground_truth_png(tmp_path):
+    _write_fixture(tmp_path)
+    write_split(tmp_path / "one.txt", [SplitEntry(f"{DATE}/{DRIVE}", 1, "l")])
+    with pytest.raises(FileNotFoundError, match="improved ground truth not found.*0000000001.png"):
+        KittiRawDataset(tmp_path, tmp_path / "one.txt", depth="improved")
+    gt_dir = tmp_path / "depth_benchmark" / "train" / DRIVE / "proj_depth" / "groundtruth" / "image_02"
+    gt_dir.mkdir(parents=True)
+    png = np.zeros((H, W), np.uint16)
+    png[3, 4] = 256 * 12 + 128  # 12.5 m
+    Image.fromarray(png).save(gt_dir / "0000000001.png")
+    s = KittiRawDataset(
+        tmp_path, tmp_path / "one.txt", depth="improved", improved_root=tmp_path / "depth_benchmark"
+    )[0]
+    assert s.depth[0, 3, 4] == pytest.approx(12.5) and (s.depth > 0).sum() == 1

@@ -230,7 +230,7 @@ def _pose(args: argparse.Namespace) -> int:
         frames,
         gt,
         mode=estimator.pose_mode,
-        num_frames=estimator.num_frames,
+        num_frames=estimator.num_frames if estimator.pose_mode == "all" else 2,
         snippet_length=args.snippet,
         batch_size=args.batch_size,
         out_dir=args.out,

@@ -42,7 +42,10 @@ PosePredictFn = Callable[[Tensor, tuple[int, ...]], Tensor]
 
 
 def check_pose_mode(pose_mode: str, num_frames: int, requested: str | None = None) -> None:
-    """Fail early and clearly when a pose network cannot run the requested evaluation."""
+    """Fail early and clearly when a pose network cannot run the requested evaluation.
+
+    ``num_frames`` of a "pairs" network is its training snippet length; it always runs on pairs.
+    """
     if pose_mode not in ("pairs", "all"):
         raise ValueError(f"unknown pose mode {pose_mode!r} in the checkpoint (expected 'pairs' or 'all')")
     if requested is not None and requested != pose_mode:
@@ -51,8 +54,6 @@ def check_pose_mode(pose_mode: str, num_frames: int, requested: str | None = Non
             f"evaluation asked for {requested!r}; evaluate it as {pose_mode!r} or use a "
             f"{requested!r} checkpoint"
         )
-    if pose_mode == "pairs" and num_frames != 2:
-        raise ValueError(f"a 'pairs' pose network takes 2 frames, the checkpoint says {num_frames}")
     if pose_mode == "all" and (num_frames < 3 or num_frames % 2 == 0):
         raise ValueError(
             f"an 'all' pose network needs an odd number of frames >= 3, the checkpoint says {num_frames}"
