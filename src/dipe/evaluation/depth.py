@@ -32,7 +32,7 @@ from dipe.evaluation.metrics import (
     eigen_crop_mask,
     garg_crop_mask,
 )
-from dipe.evaluation.report import markdown_table, write_csv, write_json
+from dipe.evaluation.report import atomic_write_text, markdown_table, write_csv, write_json
 
 __all__ = [
     "KITTI_MOTION_CLASSES",
@@ -175,8 +175,6 @@ class DepthReport:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "metrics.json", self.to_dict())
-        from dipe.evaluation.report import atomic_write_text
-
         atomic_write_text(out / "metrics.md", self.markdown())
         write_csv(
             out / "per_image.csv",
