@@ -220,6 +220,7 @@ def save_ground_truth(path: str | Path, items: Sequence[GroundTruthDepth]) -> No
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(buf.getvalue())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs follow the umask
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -291,3 +292,9 @@ def export_ground_truth(
         items.append(GroundTruthDepth(f"{e.folder} {e.frame:010d}", depth))
     save_ground_truth(out_path, items)
     return items
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
