@@ -150,16 +150,25 @@ def _trace_prims(prims: S.Primitives, c_rel: np.ndarray, R, K, dx, dy, dz, hits:
     # front to back, so that primitives hidden behind nearer ones are skipped by one max()
     zmin = np.maximum((c_rel[todo] @ R[:, 2]) - np.linalg.norm(prims.half[todo], axis=1), NEAR)
     order = np.argsort(zmin, kind="stable")
-    for i, zi in zip(todo[order], zmin[order], strict=True):
-        r0, r1, c0, c1 = (int(v) for v in rects[i])
-        if hits.depth[r0:r1, c0:c1].max() < zi:
+    todo = todo[order]
+    # python floats once per frame: the loop below is per primitive, so its overhead matters
+    rect_l = rects[todo].tolist()
+    c_l = c_rel[todo].tolist()
+    half_l = prims.half[todo].tolist()
+    kind_l = prims.kind[todo].tolist()
+    cos_l = np.cos(prims.yaw[todo]).tolist()
+    sin_l = np.sin(prims.yaw[todo]).tolist()
+    depth_buf = hits.depth
+    for j, i in enumerate(todo.tolist()):
+        r0, r1, c0, c1 = rect_l[j]
+        if depth_buf[r0:r1, c0:c1].max() < zmin[order[j]]:
             continue
         sx, sy_, sz = dx[r0:r1, c0:c1], dy[r0:r1, c0:c1], dz[r0:r1, c0:c1]
-        cx, cy, cz = (float(v) for v in c_rel[i])
-        hx, hy, hz = (float(v) for v in prims.half[i])
-        kind = prims.kind[i]
+        cx, cy, cz = c_l[j]
+        hx, hy, hz = half_l[j]
+        kind = kind_l[j]
         if kind == S.BOX:
-            cyaw, syaw = float(np.cos(prims.yaw[i])), float(np.sin(prims.yaw[i]))
+            cyaw, syaw = cos_l[j], sin_l[j]
             # local frame: l = R_y(yaw)^T (p - c), ray origin at the camera (0)
             ox = -(cyaw * cx - syaw * cz)
             oy = -cy
@@ -202,14 +211,16 @@ def _trace_prims(prims: S.Primitives, c_rel: np.ndarray, R, K, dx, dy, dz, hits:
             hits.pid[r0:r1, c0:c1][hit] = i
 
 
-def _cull(prims: S.Primitives, c_rel: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Indices of primitives that can be in front of the camera within FAR (cheap sphere test)."""
+def _cull(prims: S.Primitives, c_rel: np.ndarray, R: np.ndarray, fx: float) -> np.ndarray:
+    """Indices of primitives that can be in front of the camera within FAR (cheap sphere test) and
+    are not smaller than about a pixel there (at most a faint, sub-pixel contribution is lost)."""
     radius = np.linalg.norm(prims.half, axis=1)
     zc = c_rel @ R[:, 2]
     xc = c_rel @ R[:, 0]
-    return np.nonzero((zc + radius > NEAR) & (zc - radius < FAR) & (np.abs(xc) - radius < zc * 2.5 + radius))[
-        0
-    ]
+    z_near = np.maximum(zc - radius, NEAR)
+    big_enough = (2 * prims.half.max(1) * fx > 1.5 * z_near) & (2 * prims.half.min(1) * fx > 0.3 * z_near)
+    in_view = (zc + radius > NEAR) & (zc - radius < FAR) & (np.abs(xc) - radius < zc * 2.5 + radius)
+    return np.nonzero(in_view & big_enough)[0]
 
 
 def trace(
@@ -325,52 +336,53 @@ def _facade(u, h, side, fp, tint, texoff, dark: float) -> np.ndarray:
 def _shade_prims(prims: S.Primitives, pid, t, dx, dy, dz, c_rel, fx: float) -> np.ndarray:
     """Albedo times fixed lighting for rays that hit primitives ``pid [N]`` at depth ``t [N]``."""
     n = len(pid)
+    # group the rays by material once: every material below then works on contiguous slices
+    order = np.argsort(prims.material[pid], kind="stable")
+    pid, t, dx, dy, dz = pid[order], t[order], dx[order], dy[order], dz[order]
     out = np.empty((n, 3), np.float32)
-    px, py, pz = t * dx, t * dy, t * dz  # camera-relative world hit
-    c = c_rel[pid].astype(np.float32)
-    yaw = prims.yaw[pid].astype(np.float32)
-    half = prims.half[pid].astype(np.float32)
+    f32 = np.float32
+    # per-primitive tables first (small), then one gather per quantity
+    cos_t = np.cos(prims.yaw).astype(f32)[pid]
+    sin_t = np.sin(prims.yaw).astype(f32)[pid]
+    half = prims.half.astype(f32)[pid]
     kind = prims.kind[pid]
     mat = prims.material[pid]
     tint = prims.tint[pid]
     texoff = prims.texoff[pid]
-    rel_x, rel_y, rel_z = px - c[:, 0], py - c[:, 1], pz - c[:, 2]
-    cyaw, syaw = np.cos(yaw), np.sin(yaw)
-    lx = cyaw * rel_x - syaw * rel_z
+    c = c_rel.astype(f32)[pid]
+    rel_x = t * dx - c[:, 0]
+    rel_y = t * dy - c[:, 1]
+    rel_z = t * dz - c[:, 2]
+    lx = cos_t * rel_x - sin_t * rel_z
     ly = rel_y
-    lz = syaw * rel_x + cyaw * rel_z
-    dist2 = dx * dx + dy * dy + dz * dz
-    # normals (world) and footprints
-    nxw = np.zeros(n, np.float32)
-    nyw = np.zeros(n, np.float32)
-    nzw = np.zeros(n, np.float32)
-    box = kind == S.BOX
+    lz = sin_t * rel_x + cos_t * rel_z
+    # box faces: the local coordinate that touches its half extent; normals rotated back to the world
     ax = np.abs(lx) / np.maximum(half[:, 0], 1e-6)
     ay = np.abs(ly) / np.maximum(half[:, 1], 1e-6)
     az = np.abs(lz) / np.maximum(half[:, 2], 1e-6)
-    face = np.where((ax >= ay) & (ax >= az), 0, np.where(ay >= az, 1, 2))
-    nlx = np.where(face == 0, np.sign(lx), 0).astype(np.float32)
-    nly = np.where(face == 1, np.sign(ly), 0).astype(np.float32)
-    nlz = np.where(face == 2, np.sign(lz), 0).astype(np.float32)
-    nxw[box] = (cyaw * nlx + syaw * nlz)[box]
-    nyw[box] = nly[box]
-    nzw[box] = (-syaw * nlx + cyaw * nlz)[box]
-    cyl = kind == S.CYLINDER
-    r = np.maximum(half[:, 0], 1e-6)
-    nxw[cyl] = (rel_x / r)[cyl]
-    nzw[cyl] = (rel_z / r)[cyl]
-    sph = kind == S.SPHERE
-    nxw[sph] = (rel_x / r)[sph]
-    nyw[sph] = (rel_y / r)[sph]
-    nzw[sph] = (rel_z / r)[sph]
-    cos_inc = np.abs(nxw * dx + nyw * dy + nzw * dz) / np.sqrt(dist2)
-    fp = (t * np.sqrt(dist2) / fx / np.maximum(cos_inc, 0.2)).astype(np.float32)
+    face = np.where((ax >= ay) & (ax >= az), 0, np.where(ay >= az, 1, 2)).astype(np.int8)
+    nlx = np.where(face == 0, np.sign(lx), f32(0))
+    nlz = np.where(face == 2, np.sign(lz), f32(0))
+    nxw = cos_t * nlx + sin_t * nlz
+    nyw = np.where(face == 1, np.sign(ly), f32(0))
+    nzw = cos_t * nlz - sin_t * nlx
+    round_ = np.nonzero(kind != S.BOX)[0]
+    if len(round_):
+        r = np.maximum(half[round_, 0], 1e-6)
+        sph = kind[round_] == S.SPHERE
+        nxw[round_] = rel_x[round_] / r
+        nyw[round_] = np.where(sph, rel_y[round_] / r, 0)
+        nzw[round_] = rel_z[round_] / r
+    inv_len = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+    cos_inc = np.abs(nxw * dx + nyw * dy + nzw * dz) * inv_len
+    fp = t / (inv_len * f32(fx) * np.maximum(cos_inc, f32(0.2)))
     light = _light(nxw, nyw, nzw)
     h = half[:, 1] - ly  # height above the primitive's bottom
-    # face coordinates: along the face and up
-    u_face = np.where(face == 0, lz, lx)
-    for m in np.unique(mat):
-        sel = mat == m
+    u_face = np.where(face == 0, lz, lx)  # along the face
+    materials, starts = np.unique(mat, return_index=True)
+    ends = np.append(starts[1:], n)
+    for m, a, b in zip(materials.tolist(), starts.tolist(), ends.tolist(), strict=True):
+        sel = slice(a, b)
         u, hh, f, tn, to = u_face[sel], h[sel], fp[sel], tint[sel], texoff[sel]
         if m in (S.FACADE, S.BACKDROP):
             side = (face[sel] != 1).astype(np.float32)
@@ -421,9 +433,11 @@ def _shade_prims(prims: S.Primitives, pid, t, dx, dy, dz, c_rel, fx: float) -> n
             leaves = np.clip((nz - 0.35) * 2.5, 0, 1)
             col = tn * (0.35 + 1.0 * leaves)[:, None]
         else:
-            col = tn * np.ones((int(sel.sum()), 1), np.float32)
+            col = tn * np.ones((b - a, 1), np.float32)
         out[sel] = col
-    return out * light[:, None]
+    result = np.empty_like(out)
+    result[order] = out * light[:, None]
+    return result
 
 
 def render_frame(
@@ -442,7 +456,7 @@ def render_frame(
     prims_all = scene.primitives_at(frame)
     R = scene.camera.rotations[frame]
     o = scene.camera.centres[frame]
-    keep = _cull(prims_all, prims_all.centre - o[None], R)
+    keep = _cull(prims_all, prims_all.centre - o[None], R, float(K[0, 0]))
     prims = prims_all.select(keep)
 
     # depth and labels: one ray per pixel centre
