@@ -1,0 +1,49 @@
+"""``dipe demo``: the whole method in one command (data, training within a budget, evaluation, report)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="train DiPE on a synthetic benchmark for a few minutes and write a report",
+        description="Generate (or reuse) the demo synthetic benchmark, train DiPE within --minutes, evaluate "
+        "depth and ego-motion on held-out sequences and write report.html / report.md in --out. "
+        "Run it again after Ctrl-C to resume.",
+    )
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
+    p.add_argument("--minutes", type=float, default=10.0,
+                   help="budget for training and evaluation in minutes (default 10; data generation is extra)")
+    p.add_argument("--data", type=Path, default=None, help="synthetic benchmark folder (default OUT/data)")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (logs, CI)")
+    # For tests and quick checks; not part of the documented interface.
+    p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)
+    p.add_argument("--preset", default="demo", help=argparse.SUPPRESS)
+    p.add_argument("--eval-max-images", type=int, default=0, help=argparse.SUPPRESS)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dipe.demo import DemoOptions, check_budget, run_demo
+    from dipe.synth import SynthConfig
+
+    check_budget(args.minutes)  # before anything is imported or created
+    options = DemoOptions(out=args.out, minutes=args.minutes, data=args.data, device=args.device, seed=args.seed,
+                          synth=SynthConfig.preset(args.preset), max_steps=args.max_steps,
+                          eval_max_images=args.eval_max_images, progress=not args.no_progress)
+    command = "dipe demo " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["demo"] else "dipe demo"
+    result = run_demo(options, command=command.strip())
+    print()
+    print(result.table_markdown)
+    ref, got = result.reference_abs_rel, result.abs_rel
+    print(f"AbsRel {got:.3f} vs {ref:.3f} for the row-prior reference ({(ref - got) / ref:+.0%} better).")
+    print(f"report: {result.report_html.resolve()}")
+    print(f"        {result.report_md.resolve()}")
+    return 0
