@@ -1,0 +1,286 @@
+"""Shipping a trained model: the depth network (and on request the pose network) as ONNX or TorchScript.
+
+The exported depth graph takes ``images [B, 3, H, W]`` in [0, 1] at the network's size (dynamic ``B``)
+and returns ``depth [B, 1, H, W]`` and ``disparity = 1/depth`` at scale 0: the conversion from the
+sigmoid output (``min_depth``/``max_depth`` of the run) is inside, so a consumer needs no dipe code.
+The pose graph takes ``frames [B, F, 3, H, W]`` in the order of the run's offsets and returns
+``T_target_to_source [B, S, 4, 4]``.
+
+Every export is written to a temporary file, checked against PyTorch on random input (onnxruntime for
+ONNX, a reload for TorchScript; batch 1 and 2 so the dynamic axis is exercised), then renamed.
+:class:`OnnxDepthEstimator` runs an exported depth graph with onnxruntime behind the same
+``height``/``width``/``predict_batch`` interface as :class:`dipe.inference.DepthEstimator`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from dipe.geometry import disp_to_depth
+from dipe.predict import atomic_write
+
+__all__ = ["FORMATS", "DepthGraph", "ExportResult", "OnnxDepthEstimator", "PoseGraph", "export_depth"]
+
+FORMATS = ("onnx", "torchscript")
+OPSET = 17
+CHECK_RTOL = 1e-4
+
+
+class DepthGraph(nn.Module):
+    """``images [B, 3, H, W]`` in [0, 1] -> ``(depth, disparity)`` ``[B, 1, H, W]`` at scale 0."""
+
+    def __init__(self, depth_net: nn.Module, min_depth: float, max_depth: float) -> None:
+        super().__init__()
+        self.depth_net = depth_net
+        self.min_depth = float(min_depth)
+        self.max_depth = float(max_depth)
+
+    def forward(self, images: Tensor) -> tuple[Tensor, Tensor]:
+        disp, depth = disp_to_depth(self.depth_net(images)[0], self.min_depth, self.max_depth)
+        return depth, disp
+
+
+class PoseGraph(nn.Module):
+    """``frames [B, F, 3, H, W]`` in the order of ``offsets`` -> ``T_target_to_source [B, S, 4, 4]``."""
+
+    def __init__(self, pose_net: nn.Module, offsets: tuple[int, ...]) -> None:
+        super().__init__()
+        self.pose_net = pose_net
+        self.offsets = tuple(int(o) for o in offsets)
+
+    def forward(self, frames: Tensor) -> Tensor:
+        return self.pose_net(frames, self.offsets).T_target_to_source
+
+
+@dataclass
+class ExportResult:
+    """Written files and the worst relative difference to PyTorch seen in the check."""
+
+    depth: Path
+    depth_error: float
+    pose: Path | None = None
+    pose_error: float | None = None
+
+
+def _parts(source: Any, pose_source: Any | None, pose: bool) -> tuple[Any, Any | None]:
+    """A checkpoint path or estimators -> ``(DepthEstimator, PoseEstimator | None)`` on the CPU."""
+    from dipe.inference import DepthEstimator, PoseEstimator
+
+    if isinstance(source, (str, os.PathLike)):
+        depth = DepthEstimator.from_checkpoint(source, device="cpu")
+        if pose and pose_source is None:
+            pose_source = PoseEstimator.from_checkpoint(source, device="cpu")
+    else:
+        depth = source
+    if pose and pose_source is None:
+        raise ValueError("exporting the pose network needs a checkpoint path or a PoseEstimator")
+    for name, obj, attrs in (
+        ("depth model", depth, ("depth_net", "height", "width", "min_depth", "max_depth")),
+        ("pose model", pose_source if pose else None, ("pose_net", "height", "width", "offsets")),
+    ):
+        if obj is not None and not all(hasattr(obj, a) for a in attrs):
+            raise ValueError(f"{name} must be a checkpoint path or an estimator with {', '.join(attrs)}")
+    return depth, pose_source if pose else None
+
+
+def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a - b| / max |b|: one number for a whole output, meaningful for entries near zero too."""
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def _export_one(
+    graph: nn.Module,
+    example: Tensor,
+    fmt: str,
+    out: Path,
+    input_name: str,
+    output_names: list[str],
+    meta: dict[str, Any],
+) -> float:
+    """Write ``graph`` traced at ``example`` to ``out`` (after checking it) and return its error."""
+    graph = graph.eval()
+    for p in graph.parameters():
+        p.requires_grad_(False)
+    checks = [torch.rand(1, *example.shape[1:]), torch.rand(2, *example.shape[1:])]
+    with torch.no_grad():
+        expected = [graph(x) for x in checks]
+    expected = [[t.numpy() for t in (e if isinstance(e, tuple) else (e,))] for e in expected]
+
+    def write(tmp: Path) -> None:
+        nonlocal error
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # tracer warnings about the networks' own shape checks
+            if fmt == "onnx":
+                torch.onnx.export(
+                    graph,
+                    (example,),
+                    str(tmp),
+                    dynamo=False,
+                    opset_version=OPSET,
+                    input_names=[input_name],
+                    output_names=output_names,
+                    dynamic_axes={n: {0: "batch"} for n in [input_name, *output_names]},
+                )
+                _add_onnx_metadata(tmp, meta)
+                got = _run_onnx(tmp, input_name, checks)
+            else:
+                traced = torch.jit.trace(graph, (example,), check_trace=False)
+                torch.jit.save(traced, str(tmp), _extra_files={"dipe.json": json.dumps(meta)})
+                loaded = torch.jit.load(str(tmp))
+                got = []
+                for x in checks:
+                    y = loaded(x)
+                    got.append([t.numpy() for t in (y if isinstance(y, tuple) else (y,))])
+        error = max(
+            _relative_error(g, e)
+            for gs, es in zip(got, expected, strict=True)
+            for g, e in zip(gs, es, strict=True)
+        )
+        if not error <= CHECK_RTOL:
+            raise RuntimeError(
+                f"exported {fmt} graph differs from PyTorch by {error:.2e} (relative), above {CHECK_RTOL}"
+            )
+
+    error = float("nan")
+    atomic_write(out, write)
+    return error
+
+
+def _add_onnx_metadata(path: Path, meta: dict[str, Any]) -> None:
+    try:
+        import onnx
+    except ImportError:
+        return  # metadata is a convenience; onnxruntime runs the graph without it
+    model = onnx.load(str(path))
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = f"dipe.{key}", str(value)
+    onnx.save(model, str(path))
+
+
+def _session(path: Path, threads: int | None = None):
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:
+        raise ValueError("running ONNX models needs onnxruntime: pip install onnxruntime") from exc
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    try:
+        return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
+        raise ValueError(f"{path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
+
+
+def _run_onnx(path: Path, input_name: str, inputs: list[Tensor]) -> list[list[np.ndarray]]:
+    session = _session(path)
+    return [session.run(None, {input_name: x.numpy()}) for x in inputs]
+
+
+def export_depth(
+    checkpoint_or_estimator: str | os.PathLike | Any,
+    fmt: str = "onnx",
+    out: str | os.PathLike = "depth.onnx",
+    pose: bool = False,
+    pose_estimator: Any | None = None,
+) -> ExportResult:
+    """Export the depth network (and with ``pose=True`` the pose network) of a run.
+
+    Args:
+        checkpoint_or_estimator: a ``dipe train`` checkpoint, or a ``DepthEstimator``.
+        fmt: ``"onnx"`` (opset 17, onnxruntime-checked) or ``"torchscript"`` (traced).
+        out: the depth graph's file; the pose graph goes beside it as ``<stem>_pose<suffix>``.
+        pose: also export the pose network (needs a checkpoint path or ``pose_estimator``).
+
+    Returns:
+        :class:`ExportResult` with the paths and the checked relative errors.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"export format must be one of {FORMATS}, got {fmt!r}")
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"--out must be a file name, got the folder {out}")
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"output folder does not exist: {out.parent}")
+    depth_model, pose_model = _parts(checkpoint_or_estimator, pose_estimator, pose)
+    from dipe import __version__
+
+    depth_net = _cpu_copy(depth_model.depth_net)
+    H, W = int(depth_model.height), int(depth_model.width)
+    meta = {
+        "kind": "depth",
+        "height": H,
+        "width": W,
+        "min_depth": depth_model.min_depth,
+        "max_depth": depth_model.max_depth,
+        "dipe_version": __version__,
+    }
+    graph = DepthGraph(depth_net, depth_model.min_depth, depth_model.max_depth)
+    error = _export_one(graph, torch.rand(1, 3, H, W), fmt, out, "images", ["depth", "disparity"], meta)
+    result = ExportResult(depth=out, depth_error=error)
+    if pose_model is not None:
+        pose_out = out.with_name(f"{out.stem}_pose{out.suffix}")
+        offsets = tuple(pose_model.offsets)
+        ph, pw = int(pose_model.height), int(pose_model.width)
+        meta = {
+            "kind": "pose",
+            "height": ph,
+            "width": pw,
+            "offsets": list(offsets),
+            "pose_mode": getattr(pose_model, "pose_mode", "pairs"),
+            "dipe_version": __version__,
+        }
+        graph = PoseGraph(_cpu_copy(pose_model.pose_net), offsets)
+        example = torch.rand(1, len(offsets), 3, ph, pw)
+        result.pose = pose_out
+        result.pose_error = _export_one(graph, example, fmt, pose_out, "frames", ["T_target_to_source"], meta)
+    return result
+
+
+def _cpu_copy(net: nn.Module) -> nn.Module:
+    """The network on the CPU in eval mode, without moving the caller's copy off its device."""
+    import copy
+
+    return copy.deepcopy(net).cpu().eval()
+
+
+class OnnxDepthEstimator:
+    """An exported depth graph run by onnxruntime (CPU), with ``DepthEstimator``'s batch interface."""
+
+    def __init__(self, path: str | os.PathLike, threads: int | None = None) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"ONNX model not found: {path}")
+        self.path = path
+        self.session = _session(path, threads)
+        inputs = self.session.get_inputs()
+        outputs = [o.name for o in self.session.get_outputs()]
+        shape = inputs[0].shape if len(inputs) == 1 else None
+        if shape is None or len(shape) != 4 or shape[1] != 3 or "depth" not in outputs:
+            raise ValueError(
+                f"{path}: not a dipe depth export (expected one input [B, 3, H, W] and a 'depth' output, "
+                f"got inputs {[(i.name, i.shape) for i in inputs]} and outputs {outputs})"
+            )
+        if not all(isinstance(s, int) for s in shape[2:]):
+            raise ValueError(f"{path}: the input height and width must be fixed, got {shape}")
+        self.input_name = inputs[0].name
+        self.height, self.width = int(shape[2]), int(shape[3])
+
+    def predict_batch(self, images: Tensor) -> Tensor:
+        """``images [B, 3, height, width]`` in [0, 1] -> depth ``[B, 1, height, width]``."""
+        if images.ndim != 4 or tuple(images.shape[1:]) != (3, self.height, self.width):
+            raise ValueError(
+                f"{self.path} takes images [B, 3, {self.height}, {self.width}], got {tuple(images.shape)}"
+            )
+        x = images.detach().cpu().float().numpy()
+        depth = self.session.run(["depth"], {self.input_name: x})[0]
+        return torch.from_numpy(depth)
