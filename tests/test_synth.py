@@ -377,3 +377,13 @@ def test_cli(tmp_path, capsys):
     assert main(["synth", "--out", str(tmp_path / "y"), "--train-sequences", "-2"]) == 2
     assert "train_sequences" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_preview_pictures(dataset_root, tmp_path):
+    from dipe.synth.preview import make_depth_histogram, make_preview
+
+    preview = make_preview(dataset_root, tmp_path / "p.png", count=1)
+    hist = make_depth_histogram(dataset_root, tmp_path / "h.png")
+    with Image.open(preview) as im:
+        assert im.size[0] > im.size[1] > 50
+    assert hist.stat().st_size > 1000
