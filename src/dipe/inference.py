@@ -59,7 +59,9 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[RunConfig, nn.Module, nn.M
         try:
             net.load_state_dict(part)
         except RuntimeError as exc:
-            raise ValueError(f"{path}: weights of {prefix.rstrip('.')} do not fit its config: {exc}") from None
+            raise ValueError(
+                f"{path}: weights of {prefix.rstrip('.')} do not fit its config: {exc}"
+            ) from None
         net.eval()
     return config, depth_net, pose_net
 
@@ -91,7 +93,9 @@ class DepthEstimator:
             raise ValueError(f"images must be [B, 3, H, W], got {tuple(images.shape)}")
         x = images.to(self.device, torch.float32)
         if tuple(x.shape[-2:]) != (self.height, self.width):
-            x = F.interpolate(x, size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True)
+            x = F.interpolate(
+                x, size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True
+            )
         return self.depth_net(x)[0]
 
     @torch.no_grad()
@@ -137,6 +141,10 @@ class PoseEstimator:
         x = frames.to(self.device, torch.float32)
         if tuple(x.shape[-2:]) != (self.height, self.width):
             x = F.interpolate(
-                x.flatten(0, 1), size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True
+                x.flatten(0, 1),
+                size=(self.height, self.width),
+                mode="bilinear",
+                align_corners=False,
+                antialias=True,
             ).reshape(B, Fr, 3, self.height, self.width)
         return self.pose_net(x, offsets).T_target_to_source

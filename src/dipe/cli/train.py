@@ -117,5 +117,7 @@ def run(args: argparse.Namespace) -> int:
     except NonFiniteLossError as exc:
         print(f"dipe train: stopped: {exc}", file=sys.stderr)
         return 1
-    print(f"dipe train: done at step {result.global_step} (epoch {result.epoch}); last checkpoint {result.last_checkpoint}")
+    print(
+        f"dipe train: done at step {result.global_step} (epoch {result.epoch}); last checkpoint {result.last_checkpoint}"
+    )
     return 0

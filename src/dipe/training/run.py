@@ -56,7 +56,12 @@ def _devices(config: RunConfig) -> int | str:
     return d
 
 
-def train(config: RunConfig, resume: str | os.PathLike | None = None, printer=print) -> TrainResult:
+def train(
+    config: RunConfig,
+    resume: str | os.PathLike | None = None,
+    printer=print,
+    extra_callbacks: list[Any] | None = None,
+) -> TrainResult:
     """Train (or continue) the run described by ``config``; returns where it ended.
 
     Every check that can fail (paths, splits, sizes, precision, resume file) happens before the first step.
@@ -138,6 +143,7 @@ def train(config: RunConfig, resume: str | os.PathLike | None = None, printer=pr
         callbacks.append(ImageLogger(config.log.images_every_n_steps, config.log.num_images))
     if t.progress_bar:
         callbacks.append(TQDMProgressBar(refresh_rate=1))
+    callbacks += list(extra_callbacks or [])
     loggers = (
         [TensorBoardLogger(save_dir=str(run_dir), name="tb", version="")] if config.log.tensorboard else False
     )
@@ -187,7 +193,8 @@ def train(config: RunConfig, resume: str | os.PathLike | None = None, printer=pr
         )
         source = module.pretrained_source
         printer(
-            "  ImageNet weights: " + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch")
+            "  ImageNet weights: "
+            + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch")
         )
         if ckpt_path is not None:
             printer(f"  resuming from {ckpt_path}")

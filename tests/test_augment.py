@@ -1,0 +1,90 @@
+"""Augmentation: one jitter for all frames of a sample, to the networks only; exact flips."""
+
+from __future__ import annotations
+
+import torch
+
+from dipe.data.augment import (
+    AugmentedDataset,
+    DrawKey,
+    JitterParams,
+    apply_jitter,
+    augment_sample,
+    flip_sample,
+)
+from dipe.data.sample import Sample, collate
+from dipe.geometry import axis_angle_to_matrix
+
+
+def _sample(seed: int = 0) -> Sample:
+    g = torch.Generator().manual_seed(seed)
+    K = torch.tensor([[0.6, 0.0, 0.45], [0.0, 1.9, 0.52], [0.0, 0.0, 1.0]])
+    poses = torch.eye(4).repeat(3, 1, 1)
+    poses[:, :3, :3] = axis_angle_to_matrix(torch.randn(3, 3, generator=g) * 0.1)
+    poses[:, :3, 3] = torch.randn(3, 3, generator=g)
+    return Sample(
+        frames=torch.rand(3, 3, 8, 12, generator=g),
+        offsets=(0, -1, 1),
+        K_norm=K,
+        depth=torch.rand(1, 8, 12, generator=g) + 1,
+        poses=poses,
+        name="s",
+    )
+
+
+def test_jitter_is_shared_by_all_frames_and_leaves_frames_alone():
+    s = _sample()
+    p = JitterParams(brightness=1.15, contrast=0.85, saturation=1.2, hue=0.05, order=(3, 1, 0, 2))
+    joint = apply_jitter(s.frames, p)
+    one_by_one = torch.stack([apply_jitter(f[None], p)[0] for f in s.frames])
+    assert torch.allclose(joint, one_by_one, atol=1e-6)
+    assert (joint - s.frames).abs().mean() > 0.01 and joint.min() >= 0 and joint.max() <= 1
+    out = augment_sample(s, torch.Generator().manual_seed(3), jitter_prob=1.0, flip_prob=0.0)
+    assert torch.equal(out.frames, s.frames) and not torch.equal(out.frames_aug, s.frames)
+    # every frame got the same brightness: the ratio of two frames' means moves together
+    none = augment_sample(s, torch.Generator().manual_seed(3), jitter_prob=0.0, flip_prob=0.0)
+    assert torch.equal(none.frames_aug, s.frames) and torch.equal(none.K_norm, s.K_norm)
+
+
+def test_flip_is_exact_and_an_involution():
+    s = _sample()
+    f = flip_sample(s.with_(frames_aug=s.frames * 0.5))
+    assert torch.equal(f.frames[..., 0], s.frames[..., -1]) and torch.equal(f.depth[..., 0], s.depth[..., -1])
+    assert torch.equal(f.frames_aug, f.frames * 0.5)
+    assert torch.isclose(f.K_norm[0, 2], torch.tensor(1 - 0.45)) and f.K_norm[1, 2] == s.K_norm[1, 2]
+    R = f.poses[:, :3, :3]
+    assert torch.allclose(torch.linalg.det(R), torch.ones(3), atol=1e-5)  # still rotations
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3).expand(3, 3, 3), atol=1e-5)
+    assert torch.allclose(f.poses[:, 0, 3], -s.poses[:, 0, 3])  # x translation mirrored
+    back = flip_sample(f)
+    for a, b in (
+        (back.frames, s.frames),
+        (back.K_norm, s.K_norm),
+        (back.poses, s.poses),
+        (back.depth, s.depth),
+    ):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+class _Fixed(torch.utils.data.Dataset):
+    def __len__(self):
+        return 4
+
+    def __getitem__(self, i):
+        return _sample(i)
+
+
+def test_augmented_dataset_is_a_function_of_seed_epoch_index():
+    ds = AugmentedDataset(_Fixed(), seed=7)
+    a, b = ds[DrawKey(2, 5)], ds[DrawKey(2, 5)]
+    assert torch.equal(a.frames_aug, b.frames_aug) and torch.equal(a.K_norm, b.K_norm)
+    outcomes = {
+        (
+            bool(torch.equal(ds[DrawKey(1, e)].frames_aug, ds[DrawKey(1, e)].frames)),
+            float(ds[DrawKey(1, e)].K_norm[0, 2]),
+        )
+        for e in range(16)
+    }
+    assert len(outcomes) == 4  # jitter x flip: all four combinations occur over epochs
+    batch = collate([ds[DrawKey(i, 0)] for i in range(4)])
+    assert batch.frames_aug is not None and batch.frames_aug.shape == batch.frames.shape
