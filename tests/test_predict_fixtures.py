@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from dipe import __version__
@@ -33,3 +34,13 @@ def make_checkpoint(
     }
     torch.save(ckpt, path)
     return Path(path)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny networks gain nothing from intra-op threads, and on a shared, oversubscribed CPU two
+    OpenMP threads were measured 10-40x slower than one (barrier spinning). Restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

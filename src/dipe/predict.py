@@ -567,7 +567,7 @@ class _Runner:
         png, npy = folder / f"{f.name}_depth.png", folder / f"{f.name}_depth.npy"
         _save_png(png, colorize_disparity(disp.numpy()))
         _save_npy(npy, scale / disp.numpy())
-        return FrameResult(f.name, f.source, final / png.name, final / npy.name, scale)
+        return FrameResult(f.name, f.source, depth_npy=final / npy.name, depth_png=final / png.name, scale=scale)
 
     # -- images: each frame is final as soon as it is written ------------------------------------
 

@@ -1,0 +1,288 @@
+"""dipe predict and the Python API: same numbers both ways, outputs at the input size, one output per
+video frame, bad inputs skipped by name, metric scale end to end, nothing half-written."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from dipe.cli import main
+from dipe.predict import (
+    atomic_write,
+    chain_relative_poses,
+    collect_inputs,
+    colorize_disparity,
+    default_K_norm,
+    predict_images,
+    predict_inputs,
+    to_image_batch,
+)
+from test_predict_fixtures import make_checkpoint, one_thread  # noqa: F401 - autouse fixture
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.ckpt")
+
+
+@pytest.fixture(scope="module")
+def estimator(checkpoint):
+    from dipe.inference import DepthEstimator
+
+    return DepthEstimator.from_checkpoint(checkpoint, device="cpu")
+
+
+def _image(path: Path, width: int, height: int, seed: int = 0) -> Path:
+    rng = np.random.default_rng(seed)
+    Image.fromarray(rng.integers(0, 256, (height, width, 3), dtype=np.uint8)).save(path)
+    return path
+
+
+def _video(path: Path, n: int, width: int = 96, height: int = 54) -> Path:
+    import av
+
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = width, height, "yuv420p"
+        rng = np.random.default_rng(1)
+        for _ in range(n):
+            rgb = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+def _no_leftovers(folder: Path) -> None:
+    hidden = [p.name for p in folder.iterdir() if p.name.startswith(".")]
+    assert not hidden, f"temporary files left behind: {hidden}"
+
+
+# -- API ------------------------------------------------------------------------------------------
+
+
+def test_api_and_cli_agree_on_the_same_image(tmp_path, checkpoint, estimator, capsys):
+    png = _image(tmp_path / "street.png", 123, 77)
+    api = predict_images(estimator, Image.open(png))
+    assert api.depth.shape == (77, 123) and api.depth.dtype == np.float32
+    np.testing.assert_allclose(api.disparity * api.depth, 1.0, rtol=1e-6)
+
+    rc = main(["predict", str(png), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "out"), "--no-progress"])
+    assert rc == 0, capsys.readouterr().err
+    cli = np.load(tmp_path / "out" / "street_depth.npy")
+    assert cli.dtype == np.float32 and cli.shape == (77, 123)
+    np.testing.assert_allclose(cli, api.depth, rtol=1e-5)
+    colour = np.asarray(Image.open(tmp_path / "out" / "street_depth.png"))
+    assert colour.shape == (77, 123, 3)
+    np.testing.assert_array_equal(colour, colorize_disparity(api.disparity))
+    _no_leftovers(tmp_path / "out")
+
+
+def test_estimator_predict_matches_predict_batch(estimator):
+    """The in-memory path resizes exactly like ``DepthEstimator.predict_batch`` (disparity upsampled)."""
+    x = torch.rand(2, 3, 50, 70)
+    ours = predict_images(estimator, x)
+    theirs = estimator.predict_batch(x)[:, 0].numpy()
+    assert ours.depth.shape == (2, 50, 70)
+    np.testing.assert_allclose(ours.depth, theirs, rtol=1e-5)
+
+
+@pytest.mark.parametrize("size", [(123, 77), (33, 65), (200, 31), (96, 64)])
+def test_output_size_equals_input_size(estimator, size):
+    W, H = size
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    for image in (rgb, rgb.astype(np.float32) / 255, torch.from_numpy(rgb).permute(2, 0, 1), Image.fromarray(rgb)):
+        assert predict_images(estimator, image).depth.shape == (H, W)
+    grey = rgb[..., 0]
+    assert predict_images(estimator, grey).depth.shape == (H, W)
+
+
+def test_list_of_mixed_sizes_is_batched_and_kept_apart(estimator):
+    images = [np.zeros((40, 50, 3), np.uint8), np.full((77, 123, 3), 200, np.uint8), np.zeros((40, 50, 3), np.uint8)]
+    preds = predict_images(estimator, images, batch_size=2)
+    assert [p.depth.shape for p in preds] == [(40, 50), (77, 123), (40, 50)]
+    np.testing.assert_allclose(preds[0].depth, preds[2].depth, rtol=1e-5)  # same image, other batch
+
+
+@pytest.mark.parametrize(
+    ("image", "match"),
+    [
+        (np.full((10, 10, 3), 255.0, np.float32), r"\[0, 1\]"),
+        (np.full((10, 10, 3), np.nan, np.float32), "NaN"),
+        (np.zeros((10, 10, 5), np.uint8), "channels last"),
+        (torch.zeros(2, 5, 10, 10), "channels first"),
+        ("street.png", "cannot read"),
+    ],
+)
+def test_bad_in_memory_images_are_named(image, match):
+    with pytest.raises(ValueError, match=match):
+        to_image_batch(image)
+
+
+def test_colour_map_is_robust_and_scale_free():
+    disp = np.linspace(0.01, 1.0, 200).reshape(10, 20)
+    a = colorize_disparity(disp)
+    assert a.shape == (10, 20, 3) and a.dtype == np.uint8
+    np.testing.assert_array_equal(a, colorize_disparity(disp * 7.5))  # unknown scale does not matter
+    spiked = disp.copy()
+    spiked[0, 0] = 1e6  # one wild pixel does not wash out the rest (percentile normalisation)
+    change = np.abs(colorize_disparity(spiked)[1:].astype(int) - a[1:]).max()
+    assert change <= 8, change  # min-max normalisation would have turned all of it black
+    brightness = a.astype(float).sum(-1).reshape(-1)
+    assert brightness[-1] > brightness[len(brightness) // 2] > brightness[0]  # near (high disp) is bright
+
+
+def test_chained_poses_follow_a_forward_motion():
+    """The camera moves 1 along +z per frame: points appear 1 closer, T_{t->t+1} translates by -1."""
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, 2, 3] = -1.0
+    poses = chain_relative_poses(T)
+    np.testing.assert_allclose(poses[:, 2, 3], [0, 1, 2, 3])
+    yaw = np.eye(4)
+    c, s = math.cos(0.1), math.sin(0.1)
+    yaw[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    poses = chain_relative_poses(np.stack([yaw, yaw]))
+    np.testing.assert_allclose(poses[2], np.linalg.inv(yaw @ yaw), atol=1e-12)
+
+
+# -- files ----------------------------------------------------------------------------------------
+
+
+def test_video_of_n_frames_gives_n_outputs(tmp_path, checkpoint, capsys):
+    import av
+
+    video = _video(tmp_path / "drive.mp4", 7)
+    out = tmp_path / "out"
+    args = ["predict", str(video), "--checkpoint", str(checkpoint), "--out", str(out), "--trajectory",
+            "--batch-size", "3", "--no-progress"]
+    assert main(args) == 0, capsys.readouterr().err
+    npys = sorted(out.glob("drive_*_depth.npy"))
+    assert [p.name for p in npys] == [f"drive_{i:06d}_depth.npy" for i in range(7)]
+    assert len(list(out.glob("drive_*_depth.png"))) == 7
+    assert all(np.load(p).shape == (54, 96) for p in npys)
+    with av.open(str(out / "drive_side_by_side.mp4")) as container:
+        frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    assert len(frames) == 7 and frames[0].shape == (54, 2 * 96, 3)
+    from dipe.data.calib import read_poses
+
+    poses = read_poses(out / "drive_poses.txt")
+    assert poses.shape == (7, 4, 4)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
+    assert (out / "drive_trajectory.png").stat().st_size > 0
+    _no_leftovers(out)
+
+
+def test_unreadable_files_are_skipped_by_name(tmp_path, checkpoint, capsys):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    _image(inputs / "good.png", 64, 40)
+    (inputs / "notes.png").write_text("this is not an image")
+    good = (inputs / "good.png").read_bytes()
+    (inputs / "truncated.png").write_bytes(good[: len(good) // 3])
+    (inputs / "broken.mp4").write_bytes(b"\x00" * 1000)
+    (inputs / "readme.txt").write_text("ignored: not an image extension inside a folder")
+    out = tmp_path / "out"
+    rc = main(["predict", str(inputs), "--checkpoint", str(checkpoint), "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1
+    for name in ("notes.png", "truncated.png", "broken.mp4"):
+        assert name in err
+    assert "readme.txt" not in err
+    assert sorted(p.name for p in out.iterdir()) == ["good_depth.npy", "good_depth.png"]
+
+
+def test_not_a_checkpoint_is_a_clear_error(tmp_path, capsys):
+    png = _image(tmp_path / "a.png", 64, 40)
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"definitely not a checkpoint")
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": {}}, other)
+    for ckpt in (junk, other):
+        rc = main(["predict", str(png), "--checkpoint", str(ckpt), "--out", str(tmp_path / "o"), "--no-progress"])
+        err = capsys.readouterr().err
+        assert rc == 2 and str(ckpt) in err and "checkpoint" in err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_checkpoint_of_another_architecture_is_a_clear_error(tmp_path, checkpoint, capsys):
+    ckpt = torch.load(checkpoint, weights_only=False)
+    ckpt["dipe_config"]["model"]["num_layers"] = 50  # ResNet-18 weights, ResNet-50 config
+    wrong = tmp_path / "wrong.ckpt"
+    torch.save(ckpt, wrong)
+    png = _image(tmp_path / "a.png", 64, 40)
+    rc = main(["predict", str(png), "--checkpoint", str(wrong), "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "wrong.ckpt" in err and "depth_net" in err
+
+
+def test_missing_input_fails_before_loading(tmp_path, capsys):
+    rc = main(["predict", str(tmp_path / "nope.png"), "--checkpoint", str(tmp_path / "none.ckpt"),
+               "--out", str(tmp_path / "o")])
+    assert rc == 2 and "nope.png" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError, match="match"):
+        collect_inputs([str(tmp_path / "*.png")])
+
+
+def test_outputs_that_would_collide_are_refused(tmp_path):
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        _image(tmp_path / sub / "000001.png", 40, 30)
+    with pytest.raises(ValueError, match="same outputs"):
+        collect_inputs([str(tmp_path / "a"), str(tmp_path / "b")])
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "x_depth.npy"
+
+    def half(tmp: Path) -> None:
+        tmp.write_bytes(b"half a frame")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(target, half)
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- metric scale end to end ----------------------------------------------------------------------
+
+
+class _RoadModel:
+    """A stand-in network that 'predicts' a flat road 1.2 units below the camera (any scale would do)."""
+
+    height, width = 64, 96
+
+    def predict_batch(self, images: torch.Tensor) -> torch.Tensor:
+        K = default_K_norm() * np.array([[self.width], [self.height], [1]])
+        v = np.arange(self.height) + 0.5
+        below = (v - K[1, 2]) / K[1, 1]
+        depth = np.where(below > 0, 1.2 / np.maximum(below, 1e-9), 80.0)
+        depth = np.minimum(depth, 80.0)[:, None].repeat(self.width, 1)
+        return torch.from_numpy(depth).float()[None, None].repeat(images.shape[0], 1, 1, 1)
+
+
+def test_camera_height_makes_depth_metric(tmp_path):
+    """At another resolution than the network's, the fitted scale makes the road 1.65 m below."""
+    png = _image(tmp_path / "road.png", 250, 140)
+    report = predict_inputs(_RoadModel(), [png], tmp_path / "out", camera_height=1.65, progress=False)
+    assert report.ok and len(report.frames) == 1
+    assert report.frames[0].scale == pytest.approx(1.65 / 1.2, rel=0.01)
+    depth = np.load(tmp_path / "out" / "road_depth.npy")
+    row = 130  # well below the horizon: road depth = height * fy / (v - cy)
+    K = default_K_norm() * np.array([[250], [140], [1]])
+    assert float(np.median(depth[row])) == pytest.approx(1.65 * K[1, 1] / (row + 0.5 - K[1, 2]), rel=0.01)
+
+
+def test_camera_height_median_over_a_video(tmp_path):
+    video = _video(tmp_path / "road.mp4", 4)
+    report = predict_inputs(_RoadModel(), [video], tmp_path / "out", camera_height=1.65, progress=False)
+    assert report.ok and len(report.frames) == 4
+    assert report.videos[0].scale == pytest.approx(1.65 / 1.2, rel=0.01)
+    assert all(f.scale == report.videos[0].scale for f in report.frames)
+    _no_leftovers(tmp_path / "out")
