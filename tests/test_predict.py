@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
+from test_predict_fixtures import make_checkpoint, one_thread  # noqa: F401 - autouse fixture
 
 from dipe.cli import main
 from dipe.predict import (
@@ -22,7 +23,6 @@ from dipe.predict import (
     predict_inputs,
     to_image_batch,
 )
-from test_predict_fixtures import make_checkpoint, one_thread  # noqa: F401 - autouse fixture
 
 
 @pytest.fixture(scope="module")
