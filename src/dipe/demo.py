@@ -60,8 +60,15 @@ DEFAULT_MINUTES = 10.0
 DEFAULT_OUT = "runs/demo"
 REPORT_FILES = ("report.html", "report.md", "metrics.json")
 DONE_MARKER = "dipe_stage_done.json"
-METRIC_LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSE log",
-                 "a1": "δ<1.25", "a2": "δ<1.25²", "a3": "δ<1.25³"}
+METRIC_LABELS = {
+    "abs_rel": "AbsRel",
+    "sq_rel": "SqRel",
+    "rmse": "RMSE",
+    "rmse_log": "RMSE log",
+    "a1": "δ<1.25",
+    "a2": "δ<1.25²",
+    "a3": "δ<1.25³",
+}
 CLASS_LABELS = {"static": "static scene", "same_direction": "cars, same direction", "oncoming": "oncoming cars"}
 
 Printer = Callable[[str], None]
@@ -173,8 +180,9 @@ def _cpu_flags() -> set[str]:
 # --------------------------------------------------------------------------------------------------
 
 
-def prepare_data(data_dir: Path, synth_config: Any = None, explicit: bool = False, progress: bool = True,
-                 printer: Printer = print) -> tuple[Path, bool]:
+def prepare_data(
+    data_dir: Path, synth_config: Any = None, explicit: bool = False, progress: bool = True, printer: Printer = print
+) -> tuple[Path, bool]:
     """The benchmark at ``data_dir``: reused when complete, else generated; returns (path, generated).
 
     A complete dataset with other parameters is reused when the folder was named by the user
@@ -197,12 +205,13 @@ def prepare_data(data_dir: Path, synth_config: Any = None, explicit: bool = Fals
     elif data_dir.is_dir() and any(data_dir.iterdir()):
         printer(f"data: {data_dir} holds an unfinished generation; starting it again")
     else:
-        printer(f"data: generating the synthetic benchmark ({config.total_frames} frames at "
-                f"{config.width}x{config.height}) in {data_dir}")
+        printer(
+            f"data: generating the synthetic benchmark ({config.total_frames} frames at "
+            f"{config.width}x{config.height}) in {data_dir}"
+        )
     if data_dir.exists() and not data_dir.is_dir():
         raise NotADirectoryError(f"data folder {data_dir} exists and is not a folder")
-    generate(data_dir, config, overwrite=data_dir.is_dir() and any(data_dir.iterdir()), progress=progress,
-             workers=0)
+    generate(data_dir, config, overwrite=data_dir.is_dir() and any(data_dir.iterdir()), progress=progress, workers=0)
     return data_dir, True
 
 
@@ -228,9 +237,17 @@ DEMO_TRAINING: dict[str, Any] = {
 }
 
 
-def demo_config(data_root: Path, run_dir: Path, train_seconds: float, device: str, seed: int = 0,
-                max_steps: int = -1, progress: bool = True, overrides: dict[str, Any] | None = None,
-                name: str = "demo"):
+def demo_config(
+    data_root: Path,
+    run_dir: Path,
+    train_seconds: float,
+    device: str,
+    seed: int = 0,
+    max_steps: int = -1,
+    progress: bool = True,
+    overrides: dict[str, Any] | None = None,
+    name: str = "demo",
+):
     """The :class:`RunConfig` of the demo's training: DiPE's objective with the paper's defaults, the
     data at its native size (the network needs multiples of 32), the budget as ``trainer.max_time``."""
     from dipe.config import apply_overrides, config_from_dict
@@ -241,12 +258,24 @@ def demo_config(data_root: Path, run_dir: Path, train_seconds: float, device: st
     tree: dict[str, Any] = {
         "name": name,
         "out": str(run_dir),
-        "data": {"dataset": "synth", "root": str(data_root), "train_split": "train", "val_split": "val",
-                 "offsets": [0, -1, 1], "height": height, "width": width},
+        "data": {
+            "dataset": "synth",
+            "root": str(data_root),
+            "train_split": "train",
+            "val_split": "val",
+            "offsets": [0, -1, 1],
+            "height": height,
+            "width": width,
+        },
         "model": {"num_layers": 18, "pose_num_layers": 18, "pretrained": "auto", "pose_mode": "pairs"},
-        "trainer": {"max_time": f"{max(1.0, train_seconds):.0f}", "max_steps": int(max_steps),
-                    "accelerator": device, "precision": pick_precision(device), "seed": int(seed),
-                    "progress_bar": bool(progress)},
+        "trainer": {
+            "max_time": f"{max(1.0, train_seconds):.0f}",
+            "max_steps": int(max_steps),
+            "accelerator": device,
+            "precision": pick_precision(device),
+            "seed": int(seed),
+            "progress_bar": bool(progress),
+        },
     }
     tree = apply_overrides(tree, {**DEMO_TRAINING, **(overrides or {})})
     return config_from_dict(tree)
@@ -294,8 +323,14 @@ def train_stage(config, printer: Printer = print) -> TrainingOutcome:
     if same and marker.is_file() and last.is_file():
         info = json.loads(marker.read_text())
         printer(f"train: reusing the finished run in {run_dir} (step {info.get('global_step')})")
-        return TrainingOutcome(last, int(info.get("global_step", 0)), int(info.get("epoch", 0)), 0.0, "reused",
-                               str(info.get("pretrained", "scratch")))
+        return TrainingOutcome(
+            last,
+            int(info.get("global_step", 0)),
+            int(info.get("epoch", 0)),
+            0.0,
+            "reused",
+            str(info.get("pretrained", "scratch")),
+        )
     resume = None
     if same and last.is_file():
         resume = "last"
@@ -314,10 +349,12 @@ def train_stage(config, printer: Printer = print) -> TrainingOutcome:
         raise RuntimeError(f"training ended without writing {last}")
     _prune_checkpoints(run_dir / "checkpoints")
     pretrained = _pretrained_source(config)
-    atomic_write_text(marker, json.dumps({"global_step": result.global_step, "epoch": result.epoch,
-                                          "wall_s": wall, "pretrained": pretrained}) + "\n")
-    return TrainingOutcome(last, result.global_step, result.epoch, wall, "resumed" if resume else "trained",
-                           pretrained)
+    atomic_write_text(
+        marker,
+        json.dumps({"global_step": result.global_step, "epoch": result.epoch, "wall_s": wall, "pretrained": pretrained})
+        + "\n",
+    )
+    return TrainingOutcome(last, result.global_step, result.epoch, wall, "resumed" if resume else "trained", pretrained)
 
 
 def _pretrained_source(config) -> str:
@@ -372,8 +409,9 @@ class SequenceFrames(Sequence):
         image = torch.from_numpy(read_image_png(self.folder / "image" / f"{i:06d}.png")).permute(2, 0, 1)
         image = image.float() / 255.0
         if tuple(image.shape[-2:]) != (self.height, self.width):
-            image = F.interpolate(image[None], size=(self.height, self.width), mode="bilinear",
-                                  align_corners=False, antialias=True)[0].clamp(0, 1)
+            image = F.interpolate(
+                image[None], size=(self.height, self.width), mode="bilinear", align_corners=False, antialias=True
+            )[0].clamp(0, 1)
         return image
 
 
@@ -403,10 +441,13 @@ class RunEvaluation:
         return {
             "depth": {"all": dict(d.metrics), **classes, "num_images": len(d.images)},
             "reference_row_prior": self.reference,
-            "pose": {"sequences": self.pose,
-                     "ate_mean": float(np.mean(ates)) if ates else float("nan"),
-                     "trajectory_ate_mean": float(np.mean([p["trajectory_ate"] for p in self.pose]))
-                     if self.pose else float("nan")},
+            "pose": {
+                "sequences": self.pose,
+                "ate_mean": float(np.mean(ates)) if ates else float("nan"),
+                "trajectory_ate_mean": float(np.mean([p["trajectory_ate"] for p in self.pose]))
+                if self.pose
+                else float("nan"),
+            },
             "eval_wall_s": self.wall_s,
         }
 
@@ -426,8 +467,9 @@ def _row_prior(train_dataset, every: int = 4) -> np.ndarray:
     return row_depth_prior(maps())
 
 
-def _reference_by_class(gts: list[np.ndarray], labels: list[np.ndarray | None], prior: np.ndarray,
-                        options) -> dict[str, dict[str, float]]:
+def _reference_by_class(
+    gts: list[np.ndarray], labels: list[np.ndarray | None], prior: np.ndarray, options
+) -> dict[str, dict[str, float]]:
     """The row-prior predictor scored exactly like the network: overall and per motion class."""
     from dipe.evaluation.depth import evaluate_image
 
@@ -444,8 +486,10 @@ def _reference_by_class(gts: list[np.ndarray], labels: list[np.ndarray | None], 
     for c in SYNTH_MOTION_CLASSES:
         rows_ = [r.classes[c.name] for r in results if c.name in r.classes and r.classes[c.name].pixels > 0]
         w = np.array([x.pixels for x in rows_], dtype=float)
-        out[c.name] = {k: float(np.sum(w * [x.metrics[k] for x in rows_]) / w.sum()) if w.size else float("nan")
-                       for k in DEPTH_METRICS}
+        out[c.name] = {
+            k: float(np.sum(w * [x.metrics[k] for x in rows_]) / w.sum()) if w.size else float("nan")
+            for k in DEPTH_METRICS
+        }
     return out
 
 
@@ -459,7 +503,7 @@ def _pick_oncoming(samples: list, count: int, min_gap: int = 6) -> list[int]:
         scored.append((n, i, seq, int(t) if t.isdigit() else i))
     chosen: list[tuple[str, int]] = []
     picks: list[int] = []
-    for n, i, seq, t in sorted(scored, key=lambda x: -x[0]):
+    for _, i, seq, t in sorted(scored, key=lambda x: -x[0]):
         if len(picks) >= count:
             break
         if any(seq == s and abs(t - u) < min_gap for s, u in chosen):
@@ -510,18 +554,21 @@ def _grid_rows(config, depth_net, pose_net, data_root: Path, device: torch.devic
         if outlier is not None and oncoming is not None and oncoming.shape == outlier.shape[-2:]:
             mask = outlier[k, view, 0].cpu().numpy()
             if oncoming.any():
-                kept_oncoming = (f"M_ol keeps {mask[oncoming].mean():.0%} of oncoming px, "
-                                 f"{mask[~oncoming].mean():.0%} of others")
-        rows.append(GridRow(
-            name=s.name,
-            image=s.target.permute(1, 2, 0).numpy(),
-            gt_depth=gt,
-            pred_depth=p,
-            outlier=None if outlier is None else outlier[k, view, 0].cpu().numpy(),
-            final=final[k, 0].cpu().numpy(),
-            highlight=oncoming,
-            note=kept_oncoming,
-        ))
+                kept_oncoming = (
+                    f"M_ol keeps {mask[oncoming].mean():.0%} of oncoming px, {mask[~oncoming].mean():.0%} of others"
+                )
+        rows.append(
+            GridRow(
+                name=s.name,
+                image=s.target.permute(1, 2, 0).numpy(),
+                gt_depth=gt,
+                pred_depth=p,
+                outlier=None if outlier is None else outlier[k, view, 0].cpu().numpy(),
+                final=final[k, 0].cpu().numpy(),
+                highlight=oncoming,
+                note=kept_oncoming,
+            )
+        )
     return rows
 
 
@@ -533,8 +580,16 @@ def _progress(iterable, total: int, desc: str, enabled: bool):
     return tqdm(iterable, total=total, desc=desc, unit="img", dynamic_ncols=True, file=sys.stderr)
 
 
-def evaluate_run(checkpoint: Path, data_root: Path, eval_dir: Path, device: str = "cpu", max_images: int = 0,
-                 grid_rows: int = 4, progress: bool = True, printer: Printer = print) -> RunEvaluation:
+def evaluate_run(
+    checkpoint: Path,
+    data_root: Path,
+    eval_dir: Path,
+    device: str = "cpu",
+    max_images: int = 0,
+    grid_rows: int = 4,
+    progress: bool = True,
+    printer: Printer = print,
+) -> RunEvaluation:
     """Depth (overall, per motion class, with the row-prior reference) and pose (per test sequence)
     of ``checkpoint`` on the benchmark's test split; writes the runners' reports under ``eval_dir``."""
     from dipe.data.synth import SynthDataset
@@ -563,8 +618,14 @@ def evaluate_run(checkpoint: Path, data_root: Path, eval_dir: Path, device: str 
             labels.append(None if s.motion is None else s.motion[0].numpy())
             yield s
 
-    depth = evaluate_depth(depth_est.predict_batch, samples(), options, classes=SYNTH_MOTION_CLASSES,
-                           reference_prior=prior, out_dir=eval_dir / "depth")
+    depth = evaluate_depth(
+        depth_est.predict_batch,
+        samples(),
+        options,
+        classes=SYNTH_MOTION_CLASSES,
+        reference_prior=prior,
+        out_dir=eval_dir / "depth",
+    )
     reference = _reference_by_class(gts, labels, prior, options)
 
     pose = []
@@ -574,8 +635,14 @@ def evaluate_run(checkpoint: Path, data_root: Path, eval_dir: Path, device: str 
         if len(frames) < max(5, num_frames):
             printer(f"eval: sequence {seq.name} has {len(frames)} frames, too few for 5-frame snippets; skipped")
             continue
-        report = evaluate_pose(pose_est.predict, frames, seq.poses.double().numpy(), mode=config.model.pose_mode,
-                               num_frames=num_frames, out_dir=eval_dir / "pose" / seq.name)
+        report = evaluate_pose(
+            pose_est.predict,
+            frames,
+            seq.poses.double().numpy(),
+            mode=config.model.pose_mode,
+            num_frames=num_frames,
+            out_dir=eval_dir / "pose" / seq.name,
+        )
         summary = {"sequence": seq.name, **report.to_dict()}
         pose.append(summary)
     grid = _grid_rows(config, depth_net.to(dev), pose_net.to(dev), Path(data_root), dev, grid_rows)
@@ -599,18 +666,42 @@ def depth_table(evaluation: RunEvaluation, label: str = "DiPE (this run)"):
     rows.append(["row-prior reference: all", "all", *[evaluation.reference["all"][k] for k in keys]])
     for name, c in evaluation.depth.classes.items():
         ref = evaluation.reference.get(name, {})
-        rows.append([f"row-prior reference: {CLASS_LABELS.get(name, name)}", f"{c.pixels:,}",
-                     *[ref.get(k, float("nan")) for k in keys]])
+        rows.append(
+            [
+                f"row-prior reference: {CLASS_LABELS.get(name, name)}",
+                f"{c.pixels:,}",
+                *[ref.get(k, float("nan")) for k in keys],
+            ]
+        )
     return Table(header, rows, emphasis=(0,))
 
 
 def pose_table(evaluation: RunEvaluation):
     from dipe.report import Table
 
-    rows = [[p["sequence"], f"{p['ate_mean']:.4f} ± {p['ate_std']:.4f}", p["snippets"], p["trajectory_ate"],
-             p["trajectory_length"], p["trajectory_scale"]] for p in evaluation.pose]
-    return Table(["test sequence", "ATE 5-frame snippets (m)", "snippets", "trajectory ATE, Sim(3)-aligned (m)",
-                  "length (m)", "fitted scale"], rows, digits=3)
+    rows = [
+        [
+            p["sequence"],
+            f"{p['ate_mean']:.4f} ± {p['ate_std']:.4f}",
+            p["snippets"],
+            p["trajectory_ate"],
+            p["trajectory_length"],
+            p["trajectory_scale"],
+        ]
+        for p in evaluation.pose
+    ]
+    return Table(
+        [
+            "test sequence",
+            "ATE 5-frame snippets (m)",
+            "snippets",
+            "trajectory ATE, Sim(3)-aligned (m)",
+            "length (m)",
+            "fitted scale",
+        ],
+        rows,
+        digits=3,
+    )
 
 
 @dataclass
@@ -683,21 +774,29 @@ def _figures(out: Path, train_dir: Path, evaluation: RunEvaluation) -> dict[str,
     return made
 
 
-def build_report(result_bits: dict[str, Any], evaluation: RunEvaluation, training: TrainingOutcome,
-                 figs: dict[str, str], config) -> Any:
+def build_report(
+    result_bits: dict[str, Any], evaluation: RunEvaluation, training: TrainingOutcome, figs: dict[str, str], config
+) -> Any:
     from dipe.report import Figure, Report, Section
 
     ref = evaluation.reference["all"]["abs_rel"]
     got = evaluation.depth.metrics["abs_rel"]
     better = (ref - got) / ref if ref > 0 else float("nan")
-    verdict = (f"**AbsRel {got:.3f} against {ref:.3f} for the row-prior reference: "
-               f"{abs(better):.0%} {'lower' if better > 0 else 'higher'}.**")
+    verdict = (
+        f"**AbsRel {got:.3f} against {ref:.3f} for the row-prior reference: "
+        f"{abs(better):.0%} {'lower' if better > 0 else 'higher'}.**"
+    )
     t = result_bits["timings"]
-    pretrained = ("from scratch (no ImageNet weights on this machine)" if training.pretrained == "scratch"
-                  else f"initialised from ImageNet weights ({training.pretrained})")
-    lead = (f"DiPE trained for {t['train_s'] / 60:.1f} min ({training.global_step} steps, batch "
-            f"{config.data.batch_size}, {config.data.width}x{config.data.height}) on "
-            f"{result_bits['machine']}, from video alone, and evaluated on held-out test sequences. " + verdict)
+    pretrained = (
+        "from scratch (no ImageNet weights on this machine)"
+        if training.pretrained == "scratch"
+        else f"initialised from ImageNet weights ({training.pretrained})"
+    )
+    lead = (
+        f"DiPE trained for {t['train_s'] / 60:.1f} min ({training.global_step} steps, batch "
+        f"{config.data.batch_size}, {config.data.width}x{config.data.height}) on "
+        f"{result_bits['machine']}, from video alone, and evaluated on held-out test sequences. " + verdict
+    )
     sections = []
     blocks: list[Any] = [
         "Depth is scored per image after median scaling (monocular depth has no scale), Garg crop, "
@@ -709,46 +808,87 @@ def build_report(result_bits: dict[str, Any], evaluation: RunEvaluation, trainin
     ]
     sections.append(Section("Depth on the test sequences", blocks))
     if "grid" in figs:
-        sections.append(Section("What the masks do around oncoming cars", [
-            Figure(figs["grid"], "Test frames with the most oncoming-car pixels (outlined in green). Inverse depth "
-                   "on one colour scale per row (bright = near). The outlier mask M_ol (for the previous frame) and "
-                   "the final mask (kept for at least one source view; white = enters the loss) are those of the "
-                   "training objective evaluated with the trained networks."),
-        ]))
+        sections.append(
+            Section(
+                "What the masks do around oncoming cars",
+                [
+                    Figure(
+                        figs["grid"],
+                        "Test frames with the most oncoming-car pixels (outlined in green). Inverse depth "
+                        "on one colour scale per row (bright = near). The outlier mask M_ol (for the previous frame) "
+                        "and "
+                        "the final mask (kept for at least one source view; white = enters the loss) are those of the "
+                        "training objective evaluated with the trained networks.",
+                    ),
+                ],
+            )
+        )
     if "histograms" in figs:
-        sections.append(Section("Photometric errors during training (the paper's Fig. 3)", [
-            Figure(figs["histograms"], "Distribution of the per-pixel photometric error of fixed validation frames "
-                   "at several points of training: left all pixels, right the pixels the final mask keeps. Training "
-                   "moves mass towards small errors; the outlier mask cuts the long tail of the right panel."),
-        ]))
+        sections.append(
+            Section(
+                "Photometric errors during training (the paper's Fig. 3)",
+                [
+                    Figure(
+                        figs["histograms"],
+                        "Distribution of the per-pixel photometric error of fixed validation frames "
+                        "at several points of training: left all pixels, right the pixels the final mask keeps. "
+                        "Training "
+                        "moves mass towards small errors; the outlier mask cuts the long tail of the right panel.",
+                    ),
+                ],
+            )
+        )
     if "curves" in figs:
-        sections.append(Section("Training curves", [
-            Figure(figs["curves"], "Training loss, validation AbsRel after each epoch and the fraction of pixels "
-                   "each mask keeps."),
-        ]))
+        sections.append(
+            Section(
+                "Training curves",
+                [
+                    Figure(
+                        figs["curves"],
+                        "Training loss, validation AbsRel after each epoch and the fraction of pixels each mask keeps.",
+                    ),
+                ],
+            )
+        )
     pose_blocks: list[Any] = [
         "ATE on 5-frame snippets as in the paper (SfMLearner protocol, one least-squares scale per snippet); the "
         "whole trajectory is chained from the predicted frame-to-frame motions and aligned with one Sim(3).",
         pose_table(evaluation),
     ]
-    pose_blocks += [Figure(v, f"Top view of test sequence {k.split('_', 1)[1]}: ground truth and the chained "
-                              "prediction after Sim(3) alignment.") for k, v in figs.items()
-                    if k.startswith("trajectory_")]
+    pose_blocks += [
+        Figure(
+            v,
+            f"Top view of test sequence {k.split('_', 1)[1]}: ground truth and the chained "
+            "prediction after Sim(3) alignment.",
+        )
+        for k, v in figs.items()
+        if k.startswith("trajectory_")
+    ]
     sections.append(Section("Ego-motion on the test sequences", pose_blocks))
     timings = result_bits["timings"]
     from dipe.report import Table
 
-    sections.append(Section("How this run was made", [
-        Table(["stage", "wall time (s)"], [[k.replace("_s", ""), v] for k, v in timings.items()], digits=1),
-        f"Networks: depth and pose ResNet-{config.model.num_layers}, {pretrained}. Objective: DiPE "
-        f"(outlier mask l={config.objective.outlier_lower:g}, u={config.objective.outlier_upper:g}; weighted "
-        f"multi-scale f={config.objective.scale_factor:g}). Optimiser Adam, lr {config.optim.lr:g}. Precision "
-        f"{config.trainer.precision}. Training {training.status}; files in `train/`, evaluation outputs in `eval/`, "
-        "all numbers in `metrics.json`.",
-        f"Reproduce: `{result_bits['command']}`",
-    ]))
-    return Report("dipe demo: depth and ego-motion learnt from video", lead, sections,
-                  footer=f"Written by dipe {result_bits['version']} on {result_bits['date']}.")
+    sections.append(
+        Section(
+            "How this run was made",
+            [
+                Table(["stage", "wall time (s)"], [[k.replace("_s", ""), v] for k, v in timings.items()], digits=1),
+                f"Networks: depth and pose ResNet-{config.model.num_layers}, {pretrained}. Objective: DiPE "
+                f"(outlier mask l={config.objective.outlier_lower:g}, u={config.objective.outlier_upper:g}; weighted "
+                f"multi-scale f={config.objective.scale_factor:g}). Optimiser Adam, lr {config.optim.lr:g}. Precision "
+                f"{config.trainer.precision}. Training {training.status}; files in `train/`, evaluation outputs in "
+                "`eval/`, "
+                "all numbers in `metrics.json`.",
+                f"Reproduce: `{result_bits['command']}`",
+            ],
+        )
+    )
+    return Report(
+        "dipe demo: depth and ego-motion learnt from video",
+        lead,
+        sections,
+        footer=f"Written by dipe {result_bits['version']} on {result_bits['date']}.",
+    )
 
 
 def _remove_stale_report(out: Path) -> None:
@@ -785,8 +925,16 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     # Reserve for evaluation and the report: 10% of the budget, between 20 s and 90 s, never more than a
     # fifth of the budget.
     reserve = min(max(0.1 * budget_s, 20.0), 90.0, 0.2 * budget_s)
-    config = demo_config(data_root, out / "train", budget_s - reserve, device, options.seed, options.max_steps,
-                         options.progress, options.overrides)
+    config = demo_config(
+        data_root,
+        out / "train",
+        budget_s - reserve,
+        device,
+        options.seed,
+        options.max_steps,
+        options.progress,
+        options.overrides,
+    )
     printer(f"[2/4] training for up to {(budget_s - reserve) / 60:.1f} min on {device} ({config.trainer.precision})")
     t0 = time.perf_counter()
     training = train_stage(config, printer)
@@ -794,20 +942,40 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
 
     printer("[3/4] evaluation on the test sequences")
     t0 = time.perf_counter()
-    evaluation = evaluate_run(training.checkpoint, data_root, out / "eval", device, options.eval_max_images,
-                              options.grid_rows, options.progress, printer)
+    evaluation = evaluate_run(
+        training.checkpoint,
+        data_root,
+        out / "eval",
+        device,
+        options.eval_max_images,
+        options.grid_rows,
+        options.progress,
+        printer,
+    )
     timings["eval_s"] = time.perf_counter() - t0
 
     printer("[4/4] report")
     figs = _figures(out, config.run_dir, evaluation)
-    bits = {"timings": timings, "machine": _machine(), "command": command, "version": __version__,
-            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+    bits = {
+        "timings": timings,
+        "machine": _machine(),
+        "command": command,
+        "version": __version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
     report = build_report(bits, evaluation, training, figs, config)
     summary = {
         **evaluation.summary(),
-        "training": {"global_step": training.global_step, "epoch": training.epoch, "status": training.status,
-                     "pretrained": training.pretrained, "precision": config.trainer.precision, "device": device,
-                     "budget_minutes": float(options.minutes), "data_generated": generated},
+        "training": {
+            "global_step": training.global_step,
+            "epoch": training.epoch,
+            "status": training.status,
+            "pretrained": training.pretrained,
+            "precision": config.trainer.precision,
+            "device": device,
+            "budget_minutes": float(options.minutes),
+            "data_generated": generated,
+        },
         "timings_s": timings,
         "machine": bits["machine"],
         "figures": figs,

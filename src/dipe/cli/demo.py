@@ -17,8 +17,12 @@ def register(subparsers) -> None:
         "Run it again after Ctrl-C to resume.",
     )
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder (default runs/demo)")
-    p.add_argument("--minutes", type=float, default=10.0,
-                   help="budget for training and evaluation in minutes (default 10; data generation is extra)")
+    p.add_argument(
+        "--minutes",
+        type=float,
+        default=10.0,
+        help="budget for training and evaluation in minutes (default 10; data generation is extra)",
+    )
     p.add_argument("--data", type=Path, default=None, help="synthetic benchmark folder (default OUT/data)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--seed", type=int, default=0)
@@ -27,6 +31,13 @@ def register(subparsers) -> None:
     p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)
     p.add_argument("--preset", default="demo", help=argparse.SUPPRESS)
     p.add_argument("--eval-max-images", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a training config key, e.g. --set data.batch_size=4 (repeatable)",
+    )
     p.set_defaults(func=_run)
 
 
@@ -35,10 +46,21 @@ def _run(args: argparse.Namespace) -> int:
     from dipe.synth import SynthConfig
 
     check_budget(args.minutes)  # before anything is imported or created
-    options = DemoOptions(out=args.out, minutes=args.minutes, data=args.data, device=args.device, seed=args.seed,
-                          synth=SynthConfig.preset(args.preset), max_steps=args.max_steps,
-                          eval_max_images=args.eval_max_images, progress=not args.no_progress)
-    command = "dipe demo " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["demo"] else "dipe demo"
+    options = DemoOptions(
+        out=args.out,
+        minutes=args.minutes,
+        data=args.data,
+        device=args.device,
+        seed=args.seed,
+        synth=SynthConfig.preset(args.preset),
+        max_steps=args.max_steps,
+        eval_max_images=args.eval_max_images,
+        progress=not args.no_progress,
+        overrides=_overrides(args.set),
+    )
+    command = (
+        "dipe demo " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["demo"] else "dipe demo"
+    )
     result = run_demo(options, command=command.strip())
     print()
     print(result.table_markdown)
@@ -47,3 +69,14 @@ def _run(args: argparse.Namespace) -> int:
     print(f"report: {result.report_html.resolve()}")
     print(f"        {result.report_md.resolve()}")
     return 0
+
+
+def _overrides(items: list[str]) -> dict:
+    from dipe.config import parse_overrides
+
+    args = []
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        args.append("--" + item)
+    return parse_overrides(args)

@@ -29,8 +29,14 @@ def find_chromium() -> str | None:
     return None
 
 
-def screenshot(html_path: str | Path, png_path: str | Path, width: int = 1200, height: int = 3000,
-               timeout: float = 120.0, browser: str | None = None) -> Path:
+def screenshot(
+    html_path: str | Path,
+    png_path: str | Path,
+    width: int = 1200,
+    height: int = 3000,
+    timeout: float = 120.0,
+    browser: str | None = None,
+) -> Path:
     """Load ``html_path`` from disk in headless Chromium and write a PNG of the first ``height`` pixels.
 
     The browser runs with networking to the outside denied by the page itself (a self-contained
@@ -46,9 +52,17 @@ def screenshot(html_path: str | Path, png_path: str | Path, width: int = 1200, h
     with tempfile.TemporaryDirectory(prefix="dipe-chromium-") as profile:
         tmp_png = Path(profile) / "shot.png"
         cmd = [
-            browser, "--headless", "--disable-gpu", "--no-sandbox", "--hide-scrollbars",
-            "--disable-dev-shm-usage", "--no-first-run", f"--user-data-dir={profile}",
-            f"--window-size={width},{height}", f"--screenshot={tmp_png}", "--virtual-time-budget=5000",
+            browser,
+            "--headless",
+            "--disable-gpu",
+            "--no-sandbox",
+            "--hide-scrollbars",
+            "--disable-dev-shm-usage",
+            "--no-first-run",
+            f"--user-data-dir={profile}",
+            f"--window-size={width},{height}",
+            f"--screenshot={tmp_png}",
+            "--virtual-time-budget=5000",
             html_path.as_uri(),
         ]
         result = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)

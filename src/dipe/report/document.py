@@ -86,7 +86,7 @@ class Report:
             items = "".join(
                 f'<li><a href="#{_anchor(s.heading)}">{_inline_html(s.heading)}</a></li>' for s in self.sections
             )
-            body.append(f'<nav><ol>{items}</ol></nav>')
+            body.append(f"<nav><ol>{items}</ol></nav>")
         for section in self.sections:
             body.append(f'<section id="{_anchor(section.heading)}"><h2>{_inline_html(section.heading)}</h2>')
             body += [_block_html(b) for b in section.blocks]
@@ -158,19 +158,23 @@ def _block_html(block: Block) -> str:
         for i, row in enumerate(block.rows):
             cls = ' class="em"' if i in block.emphasis else ""
             cells = "".join(
-                f'<td{" class=num" if isinstance(v, (int, float)) and not isinstance(v, bool) else ""}>'
+                f"<td{' class=num' if isinstance(v, (int, float)) and not isinstance(v, bool) else ''}>"
                 f"{_inline_html(format_cell(v, block.digits))}</td>"
                 for v in row
             )
             rows.append(f"<tr{cls}>{cells}</tr>")
         caption = f"<caption>{_inline_html(block.caption)}</caption>" if block.caption else ""
-        return (f'<div class="table"><table>{caption}<thead><tr>{head}</tr></thead>'
-                f"<tbody>{''.join(rows)}</tbody></table></div>")
+        return (
+            f'<div class="table"><table>{caption}<thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(rows)}</tbody></table></div>"
+        )
     if isinstance(block, Figure):
         src = html.escape(Path(block.path).as_posix(), quote=True)
         alt = html.escape(block.alt or block.caption, quote=True)
-        return (f'<figure><a href="{src}"><img src="{src}" alt="{alt}" loading="lazy"></a>'
-                f"<figcaption>{_inline_html(block.caption)}</figcaption></figure>")
+        return (
+            f'<figure><a href="{src}"><img src="{src}" alt="{alt}" loading="lazy"></a>'
+            f"<figcaption>{_inline_html(block.caption)}</figcaption></figure>"
+        )
     return f"<p>{_inline_html(block)}</p>"
 
 
@@ -189,8 +193,12 @@ def write_report(report: Report, out_dir: str | Path, stem: str = "report") -> t
     return md, page
 
 
-def table_from_mapping(rows: Sequence[tuple[str, dict[str, float]]], keys: Sequence[str],
-                       labels: Sequence[str] | None = None, first: str = "") -> Table:
+def table_from_mapping(
+    rows: Sequence[tuple[str, dict[str, float]]],
+    keys: Sequence[str],
+    labels: Sequence[str] | None = None,
+    first: str = "",
+) -> Table:
     """``[(row name, {metric: value})]`` -> :class:`Table` with the metrics ``keys`` as columns."""
     header = [first, *(labels or keys)]
     return Table(header, [[name, *[m.get(k, float("nan")) for k in keys]] for name, m in rows])

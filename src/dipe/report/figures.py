@@ -96,8 +96,13 @@ def picture_grid(rows: Sequence[GridRow], path: str | Path, title: str = "") -> 
     if not rows:
         raise ValueError("picture_grid needs at least one row")
     plt = _plt()
-    columns = ["input (oncoming outlined)", "ground-truth depth", "predicted depth", "outlier mask M_ol",
-               "final mask M"]
+    columns = [
+        "input (oncoming outlined)",
+        "ground-truth depth",
+        "predicted depth",
+        "outlier mask M_ol",
+        "final mask M",
+    ]
     h, w = rows[0].image.shape[:2]
     cell_w = 2.9
     cell_h = cell_w * h / w + 0.25
@@ -154,11 +159,11 @@ def error_histograms(histogram_json: str | Path, path: str | Path, max_curves: i
     width = edges[1] - edges[0]
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(keep)))
-    for colour, k in zip(colours, keep):
+    for colour, k in zip(colours, keep, strict=True):
         row = history[k]
         label = "before training" if row["step"] == 0 else f"step {row['step']}"
         label += f"  (mean {row['mean']:.3f}, sd {row['std']:.3f})" if "mean" in row else ""
-        for ax, key in zip(axes, ("counts", "kept")):
+        for ax, key in zip(axes, ("counts", "kept"), strict=True):
             counts = np.asarray(row.get(key, []), dtype=float)
             if counts.size != centres.size:
                 continue
@@ -234,8 +239,15 @@ def training_curves(metrics_jsonl: str | Path, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
-def metric_bars(names: Sequence[str], values: Sequence[float], errors: Sequence[float] | None, path: str | Path,
-                ylabel: str, reference: float | None = None, reference_label: str = "") -> Path:
+def metric_bars(
+    names: Sequence[str],
+    values: Sequence[float],
+    errors: Sequence[float] | None,
+    path: str | Path,
+    ylabel: str,
+    reference: float | None = None,
+    reference_label: str = "",
+) -> Path:
     """One bar per variant with an optional error bar and a dashed reference line."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(1.4 * len(names) + 2.5, 3.2))
