@@ -69,7 +69,7 @@ def _no_leftovers(folder: Path) -> None:
 
 def test_api_and_cli_agree_on_the_same_image(tmp_path, checkpoint, estimator, capsys):
     png = _image(tmp_path / "street.png", 123, 77)
-    api = predict_images(estimator, Image.open(png))
+    api = estimator.predict(Image.open(png))
     assert api.depth.shape == (77, 123) and api.depth.dtype == np.float32
     np.testing.assert_allclose(api.disparity * api.depth, 1.0, rtol=1e-6)
 
@@ -82,6 +82,30 @@ def test_api_and_cli_agree_on_the_same_image(tmp_path, checkpoint, estimator, ca
     assert colour.shape == (77, 123, 3)
     np.testing.assert_array_equal(colour, colorize_disparity(api.disparity))
     _no_leftovers(tmp_path / "out")
+
+
+def test_lazy_package_attributes(checkpoint):
+    import dipe
+    from dipe.inference import DepthEstimator, PoseEstimator
+
+    assert dipe.DepthEstimator is DepthEstimator and dipe.PoseEstimator is PoseEstimator
+    with pytest.raises(AttributeError):
+        dipe.NoSuchThing  # noqa: B018
+
+
+def test_pose_estimator_sequence(checkpoint):
+    """N frames of any size -> N-1 rigid relative poses; chaining gives N camera poses from the origin."""
+    import dipe
+
+    poses = dipe.PoseEstimator.from_checkpoint(checkpoint, device="cpu")
+    frames = [np.random.default_rng(i).integers(0, 256, (45, 70, 3), dtype=np.uint8) for i in range(4)]
+    T = poses.predict_sequence(frames, batch_size=2)
+    assert T.shape == (3, 4, 4)
+    R = T[:, :3, :3]
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
+    assert chain_relative_poses(T).shape == (4, 4, 4)
+    with pytest.raises(ValueError, match="at least 2"):
+        poses.predict_sequence(frames[:1])
 
 
 def test_estimator_predict_matches_predict_batch(estimator):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.nn.functional as F
@@ -16,6 +17,11 @@ from torch import Tensor, nn
 
 from dipe.config import RunConfig, config_from_dict
 from dipe.geometry import disp_to_depth
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from dipe.predict import DepthPrediction
 
 __all__ = ["DepthEstimator", "PoseEstimator", "load_checkpoint", "resolve_device"]
 
@@ -108,6 +114,16 @@ class DepthEstimator:
         _, depth = disp_to_depth(disp, self.min_depth, self.max_depth)
         return depth
 
+    def predict(self, image: Any, batch_size: int = 8) -> DepthPrediction | list[DepthPrediction]:
+        """Depth and disparity of a PIL image, numpy array, tensor, batch or list, each at its own size.
+
+        Returns a :class:`dipe.predict.DepthPrediction` (``.depth``, ``.disparity``: float32 numpy,
+        ``[H, W]`` or ``[B, H, W]``), or a list of them for a list of images.
+        """
+        from dipe.predict import predict_images
+
+        return predict_images(self, image, batch_size)
+
 
 class PoseEstimator:
     """Relative poses ``T_target_to_source`` of a snippet from a trained pose network."""
@@ -148,3 +164,10 @@ class PoseEstimator:
                 antialias=True,
             ).reshape(B, Fr, 3, self.height, self.width)
         return self.pose_net(x, offsets).T_target_to_source
+
+    def predict_sequence(self, images: Any, batch_size: int = 8) -> np.ndarray:
+        """Consecutive frames (PIL, numpy or tensors, any size) -> ``T_{t -> t+1}`` ``[N-1, 4, 4]`` numpy;
+        ``dipe.predict.chain_relative_poses`` turns them into camera-to-world poses."""
+        from dipe.predict import sequence_poses
+
+        return sequence_poses(self, images, batch_size)

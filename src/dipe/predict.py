@@ -53,6 +53,7 @@ __all__ = [
     "frame_size",
     "predict_images",
     "predict_inputs",
+    "sequence_poses",
     "to_image_batch",
 ]
 
@@ -691,7 +692,7 @@ class _Runner:
 
 
 def _relative_poses(pose_model: Any, frames: list[Tensor], batch_size: int) -> np.ndarray:
-    """Frames ``[3, h, w]`` uint8 of one video -> ``T_{t -> t+1}`` ``[N-1, 4, 4]``.
+    """Frames ``[3, h, w]`` (uint8, or float in [0, 1]) of one video -> ``T_{t -> t+1}`` ``[N-1, 4, 4]``.
 
     ``"pairs"`` networks see each consecutive pair directly. ``"all"`` networks see a window of their
     training offsets around a target; ``t -> t+1`` is read from the target ``t`` when the window fits,
@@ -718,14 +719,28 @@ def _relative_poses(pose_model: Any, frames: list[Tensor], batch_size: int) -> n
     out = np.zeros((N - 1, 4, 4))
     for start in range(0, len(jobs), batch_size):
         chunk = jobs[start : start + batch_size]
-        snippet = (
-            torch.stack([torch.stack([frames[c + o] for o in offs]) for c, offs, _, _ in chunk]).float()
-            / 255.0
-        )  # [B, F, 3, h, w]
+        snippet = torch.stack([torch.stack([frames[c + o] for o in offs]) for c, offs, _, _ in chunk])
+        snippet = snippet.float() / 255.0 if snippet.dtype == torch.uint8 else snippet.float()  # [B, F, 3, h, w]
         T = pose_model.predict(snippet, chunk[0][1]).double().cpu().numpy()  # [B, S, 4, 4]
         for k, (_, _, column, invert) in enumerate(chunk):
             out[start + k] = np.linalg.inv(T[k, column]) if invert else T[k, column]
     return out
+
+
+def sequence_poses(pose_model: Any, images: Sequence[Any], batch_size: int = 8) -> np.ndarray:
+    """Consecutive frames (PIL, numpy or tensors, any size) -> ``T_{t -> t+1}`` ``[N-1, 4, 4]`` float64.
+
+    ``T_{t -> t+1}`` maps points of camera ``t`` into camera ``t+1`` (the pose network's
+    ``T_target_to_source``); :func:`chain_relative_poses` turns it into a camera path.
+    """
+    if len(images) < 2:
+        raise ValueError(f"need at least 2 frames for relative poses, got {len(images)}")
+    size = (int(pose_model.height), int(pose_model.width))
+    frames = [_resize(to_image_batch(x)[0][:1], *size)[0] for x in images]
+    try:
+        return _relative_poses(pose_model, frames, batch_size)
+    except _InputError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def predict_inputs(
