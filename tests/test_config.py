@@ -45,9 +45,7 @@ def test_saved_config_reloads_equal(tmp_path):
 def test_overrides_are_typed():
     o = parse_overrides(["--objective.outlier_mask", "false", "--optim.lr=1e-3", "--trainer.max-steps", "10"])
     c = load_config(None, o)
-    assert (
-        c.objective.outlier_mask is False and c.optim.lr == pytest.approx(1e-3) and c.trainer.max_steps == 10
-    )
+    assert c.objective.outlier_mask is False and c.optim.lr == pytest.approx(1e-3) and c.trainer.max_steps == 10
 
 
 @pytest.mark.parametrize(

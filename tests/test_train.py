@@ -23,9 +23,7 @@ def data_root(tmp_path_factory):
 
 def test_schedule_is_15_epochs_at_lr_3_at_lr_over_5_2_at_lr_over_25():
     module = DiPEModule(
-        load_config(
-            None, {"data.root": "x", "model.pretrained": "scratch", "data.width": 64, "data.height": 64}
-        )
+        load_config(None, {"data.root": "x", "model.pretrained": "scratch", "data.width": 64, "data.height": 64})
     )
     opt = module.configure_optimizers()
     optimiser, scheduler = opt["optimizer"], opt["lr_scheduler"]["scheduler"]
@@ -71,16 +69,12 @@ def test_train_end_to_end_checkpoint_and_inference(data_root, tmp_path):
 
     cfg = load_config(
         None,
-        tiny_overrides(
-            data_root, tmp_path / "run", **{"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed"}
-        ),
+        tiny_overrides(data_root, tmp_path / "run", **{"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed"}),
     )
     lines: list[str] = []
     result = train(cfg, printer=lines.append)
     assert result.global_step == 8 and result.epoch == 2  # 8 training samples / batch 2, 2 epochs
-    assert any("precision bf16-mixed" in s for s in lines) and any(
-        "ImageNet weights: not loaded" in s for s in lines
-    )
+    assert any("precision bf16-mixed" in s for s in lines) and any("ImageNet weights: not loaded" in s for s in lines)
     assert sum(s.startswith("epoch ") for s in lines) == 2
     run = tmp_path / "run"
     assert load_config(run / "config.yaml") == cfg  # the saved config reloads to the same run
@@ -145,9 +139,7 @@ def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(data_ro
     monkeypatch.setattr(module_mod, "compute_losses", poisoned)
     cfg = load_config(
         None,
-        tiny_overrides(
-            data_root, tmp_path / "run", **{"trainer.checkpoint_every_n_steps": 2, "data.val_split": ""}
-        ),
+        tiny_overrides(data_root, tmp_path / "run", **{"trainer.checkpoint_every_n_steps": 2, "data.val_split": ""}),
     )
     with pytest.raises(NonFiniteLossError, match=r"at step 2 .*last finite values: \{'loss': "):
         train(cfg, printer=lambda s: None)

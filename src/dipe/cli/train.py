@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"dipe train: stopped: {exc}", file=sys.stderr)
         return 1
     print(
-        f"dipe train: done at step {result.global_step} (epoch {result.epoch}); last checkpoint {result.last_checkpoint}"
+        f"dipe train: done at step {result.global_step} (epoch {result.epoch}); "
+        f"last checkpoint {result.last_checkpoint}"
     )
     return 0
