@@ -143,9 +143,25 @@ def main() -> int:
         for precision in args.precisions.split(","):
             for mode in args.modes.split(","):
                 for outlier in args.outlier.split(","):
-                    cmd = [sys.executable, __file__, "--case", "--size", size, "--batch", batch, "--mode", mode,
-                           "--precision", precision, "--device", args.device,
-                           "--warmup", str(args.warmup), "--steps", str(args.steps)]
+                    cmd = [
+                        sys.executable,
+                        __file__,
+                        "--case",
+                        "--size",
+                        size,
+                        "--batch",
+                        batch,
+                        "--mode",
+                        mode,
+                        "--precision",
+                        precision,
+                        "--device",
+                        args.device,
+                        "--warmup",
+                        str(args.warmup),
+                        "--steps",
+                        str(args.steps),
+                    ]
                     if outlier == "off":
                         cmd.append("--no-outlier")
                     if args.channels_last:
@@ -158,8 +174,10 @@ def main() -> int:
                     rows.append(row)
                     print(_format_row(row), flush=True)
     table = _table(rows)
-    header = f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; " \
-             f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, median of {args.steps} steps after {args.warmup} warm-up.\n\n"
+    header = (
+        f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; "
+        f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, median of {args.steps} steps after {args.warmup} warm-up.\n\n"
+    )
     print("\n" + header + table)
     if args.record:
         path = ROOT / "BENCHMARKS.md"
@@ -182,9 +200,16 @@ COLUMNS = ["size", "batch", "precision", "mode", "outlier", "s/step", "samples/s
 
 
 def _format_row(r: dict) -> str:
-    cells = [r["size"], str(r["batch"]), r["precision"] + (" cl" if r["channels_last"] else ""), r["mode"],
-             "on" if r["outlier"] else "off", f"{r['s_per_step']:.3f}", f"{r['samples_per_s']:.2f}",
-             f"{r['peak_rss_gib']:.2f}"]
+    cells = [
+        r["size"],
+        str(r["batch"]),
+        r["precision"] + (" cl" if r["channels_last"] else ""),
+        r["mode"],
+        "on" if r["outlier"] else "off",
+        f"{r['s_per_step']:.3f}",
+        f"{r['samples_per_s']:.2f}",
+        f"{r['peak_rss_gib']:.2f}",
+    ]
     if "cuda_max_allocated_gib" in r:
         cells.append(f"{r['cuda_max_allocated_gib']:.2f}")
     return "| " + " | ".join(cells) + " |"

@@ -78,8 +78,12 @@ def test_pose_vec_to_matrix_orthonormal_and_exact_inverse():
 def test_axis_angle_known_rotation():
     # 90 degrees about y (down axis): x -> -z, z -> x.
     R = g.axis_angle_to_matrix(torch.tensor([[0.0, math.pi / 2, 0.0]], dtype=torch.float64))[0]
-    torch.testing.assert_close(R @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 0, -1], dtype=torch.float64))
-    torch.testing.assert_close(R @ torch.tensor([0.0, 0, 1], dtype=torch.float64), torch.tensor([1.0, 0, 0], dtype=torch.float64))
+    torch.testing.assert_close(
+        R @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 0, -1], dtype=torch.float64)
+    )
+    torch.testing.assert_close(
+        R @ torch.tensor([0.0, 0, 1], dtype=torch.float64), torch.tensor([1.0, 0, 0], dtype=torch.float64)
+    )
 
 
 def test_axis_angle_gradcheck_including_identity():

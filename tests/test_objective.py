@@ -45,7 +45,15 @@ def test_weights_are_exactly_f_to_the_r_and_lambda_e_to_the_r():
     out = dipe_objective(images, OFFSETS, disps, T, K, ObjectiveConfig())
     assert out.scale_weights == [1.0, 0.25, 0.0625, 0.015625]
     assert out.smoothness_weights == pytest.approx([1e-3, 5e-4, 2.5e-4, 1.25e-4], abs=0)
-    recomposed = sum(w * p + sw * s for w, p, sw, s in zip(out.scale_weights, out.photometric, out.smoothness_weights, out.smoothness)) / 4
+    recomposed = (
+        sum(
+            w * p + sw * s
+            for w, p, sw, s in zip(
+                out.scale_weights, out.photometric, out.smoothness_weights, out.smoothness, strict=False
+            )
+        )
+        / 4
+    )
     torch.testing.assert_close(out.loss, recomposed)
     for mode in ("plain", "full_resolution"):
         assert dipe_objective(images, OFFSETS, disps, T, K, ObjectiveConfig(multiscale=mode)).scale_weights == [1.0] * 4
@@ -53,7 +61,7 @@ def test_weights_are_exactly_f_to_the_r_and_lambda_e_to_the_r():
     out5 = dipe_objective(images, OFFSETS, disps, T, K, ObjectiveConfig(scale_factor=0.5))
     assert out5.scale_weights == [1.0, 0.5, 0.25, 0.125]
     # Changing f changes only the weights, not the per-scale terms.
-    for a, b in zip(out.photometric, out5.photometric):
+    for a, b in zip(out.photometric, out5.photometric, strict=False):
         torch.testing.assert_close(a, b)
 
 
@@ -98,7 +106,7 @@ def test_full_resolution_mode_computes_every_term_at_full_resolution():
     # Scale 0 is the same computation in both modes.
     torch.testing.assert_close(out.photometric[0], native.photometric[0])
     # Smoothness always uses each scale's native disparity and target.
-    for a, b in zip(out.smoothness, native.smoothness):
+    for a, b in zip(out.smoothness, native.smoothness, strict=False):
         torch.testing.assert_close(a, b)
 
 
@@ -106,10 +114,15 @@ def test_masks_can_be_switched_off_one_by_one():
     images, disps, T, K = _random_problem()
     all_on = dipe_objective(images, OFFSETS, disps, T, K, ObjectiveConfig())
     assert set(all_on.mask_fractions) == {"outlier", "in_image", "auto", "min_reprojection", "final"}
-    for flag, name in [("outlier_mask", "outlier"), ("in_image_mask", "in_image"), ("auto_mask", "auto"), ("min_reprojection", "min_reprojection")]:
+    for flag, name in [
+        ("outlier_mask", "outlier"),
+        ("in_image_mask", "in_image"),
+        ("auto_mask", "auto"),
+        ("min_reprojection", "min_reprojection"),
+    ]:
         out = dipe_objective(images, OFFSETS, disps, T, K, ObjectiveConfig(**{flag: False}))
         assert name not in out.mask_fractions
-        assert all(f >= a for f, a in zip(out.mask_fractions["final"], all_on.mask_fractions["final"]))
+        assert all(f >= a for f, a in zip(out.mask_fractions["final"], all_on.mask_fractions["final"], strict=False))
     none = ObjectiveConfig(outlier_mask=False, in_image_mask=False, auto_mask=False, min_reprojection=False)
     out = dipe_objective(images, OFFSETS, disps, T, K, none)
     assert all(f.item() == 1.0 for f in out.mask_fractions["final"])
@@ -181,7 +194,9 @@ def _render(K: torch.Tensor, centre: torch.Tensor, H: int, W: int, ss: int = 4):
     def cast(us, vs):
         rays = torch.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], torch.ones_like(us)], -1)
         t_wall = (14.0 - centre[2]) / rays[..., 2]
-        t_ground = torch.where(rays[..., 1] > 1e-6, (1.5 - centre[1]) / rays[..., 1].clamp(min=1e-6), torch.full_like(us, 1e9))
+        t_ground = torch.where(
+            rays[..., 1] > 1e-6, (1.5 - centre[1]) / rays[..., 1].clamp(min=1e-6), torch.full_like(us, 1e9)
+        )
         t = torch.minimum(t_wall, t_ground)
         X = centre + t[..., None] * rays
         ground = t_ground < t_wall
@@ -204,8 +219,11 @@ def test_recovery_of_known_depth_with_true_pose():
     H, W = 64, 128
     K_norm = torch.tensor([[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1.0]], dtype=torch.float64)
     K = scale_intrinsics(K_norm, W, H)
-    centres = {0: torch.zeros(3, dtype=torch.float64), -1: torch.tensor([-0.5, 0.0, -0.4], dtype=torch.float64),
-               1: torch.tensor([0.5, 0.0, 0.4], dtype=torch.float64)}
+    centres = {
+        0: torch.zeros(3, dtype=torch.float64),
+        -1: torch.tensor([-0.5, 0.0, -0.4], dtype=torch.float64),
+        1: torch.tensor([0.5, 0.0, 0.4], dtype=torch.float64),
+    }
     frames, true_depth = [], None
     for o in OFFSETS:
         colour, depth = _render(K, centres[o], H, W)

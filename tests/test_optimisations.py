@@ -25,7 +25,9 @@ def reference_loss(frames: torch.Tensor, offsets, disps, T, K_norm, cfg: Objecti
     total = 0.0
     for r in range(cfg.num_scales):
         # Each level from the full-resolution frames directly (2^r x 2^r block means).
-        level = frames if r == 0 else F.avg_pool2d(frames.reshape(B * Fr, 3, H, W), 2**r).reshape(B, Fr, 3, H >> r, W >> r)
+        level = (
+            frames if r == 0 else F.avg_pool2d(frames.reshape(B * Fr, 3, H, W), 2**r).reshape(B, Fr, 3, H >> r, W >> r)
+        )
         if cfg.multiscale == "full_resolution":
             imgs, disp = frames, F.interpolate(disps[r], size=(H, W), mode="bilinear", align_corners=False)
         else:
@@ -54,8 +56,8 @@ def reference_loss(frames: torch.Tensor, offsets, disps, T, K_norm, cfg: Objecti
                     keep[j][b] &= (e > mu - cfg.outlier_lower * sigma) & (e < mu + cfg.outlier_upper * sigma)
         if cfg.min_reprojection:
             minimum = stacked.min(1).values
-            keep = [k & (e.detach() <= minimum) for k, e in zip(keep, errors)]
-        pe = sum((e * k).sum() / (k.sum() + 1e-7) for e, k in zip(errors, keep))
+            keep = [k & (e.detach() <= minimum) for k, e in zip(keep, errors, strict=False)]
+        pe = sum((e * k).sum() / (k.sum() + 1e-7) for e, k in zip(errors, keep, strict=False))
         weight = cfg.scale_factor**r if cfg.multiscale == "weighted" else 1.0
         smooth = smoothness_loss(disps[r], level[:, t])
         total = total + cfg.photometric_weight * weight * pe + cfg.smoothness_weight * cfg.smoothness_factor**r * smooth

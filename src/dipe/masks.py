@@ -63,9 +63,7 @@ def auto_mask(errors: Tensor, identity_errors: Tensor) -> Tensor:
     """
     _expect_views("errors", errors)
     if identity_errors.shape != errors.shape:
-        raise ValueError(
-            f"identity_errors must match errors {tuple(errors.shape)}, got {tuple(identity_errors.shape)}"
-        )
+        raise ValueError(f"identity_errors must match errors {tuple(errors.shape)}, got {tuple(identity_errors.shape)}")
     return errors.detach() < identity_errors.detach()
 
 

@@ -81,7 +81,9 @@ class ObjectiveConfig:
         if not 0.0 <= self.ssim_weight <= 1.0:
             raise ValueError(f"objective.ssim_weight must be in [0, 1], got {self.ssim_weight}")
         if not 0 < self.min_depth < self.max_depth:
-            raise ValueError(f"need 0 < objective.min_depth < objective.max_depth, got {self.min_depth}, {self.max_depth}")
+            raise ValueError(
+                f"need 0 < objective.min_depth < objective.max_depth, got {self.min_depth}, {self.max_depth}"
+            )
         for name in ("scale_factor", "photometric_weight", "smoothness_weight", "smoothness_factor"):
             if getattr(self, name) < 0:
                 raise ValueError(f"objective.{name} must be >= 0, got {getattr(self, name)}")
@@ -89,7 +91,7 @@ class ObjectiveConfig:
     @property
     def enabled_masks(self) -> tuple[str, ...]:
         flags = (self.outlier_mask, self.in_image_mask, self.auto_mask, self.min_reprojection)
-        return tuple(name for name, on in zip(MASK_NAMES, flags) if on)
+        return tuple(name for name, on in zip(MASK_NAMES, flags, strict=False) if on)
 
 
 @dataclass
@@ -188,7 +190,9 @@ def _check_inputs(images, offsets, disps, T, K_norm, config) -> None:
         if images[r].shape[:3] != (B, Fr, 3):
             raise ValueError(f"images[{r}] must be [B, F, 3, h, w] with B={B}, F={Fr}, got {tuple(images[r].shape)}")
         if disps[r].shape != (B, 1, h, w):
-            raise ValueError(f"disps[{r}] must be [B, 1, h, w] = {(B, 1, h, w)} to match images[{r}], got {tuple(disps[r].shape)}")
+            raise ValueError(
+                f"disps[{r}] must be [B, 1, h, w] = {(B, 1, h, w)} to match images[{r}], got {tuple(disps[r].shape)}"
+            )
 
 
 def _synthesise(sources: Tensor, depth: Tensor, T: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
