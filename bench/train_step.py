@@ -176,7 +176,8 @@ def main() -> int:
     table = _table(rows)
     header = (
         f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; "
-        f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, median of {args.steps} steps after {args.warmup} warm-up.\n\n"
+        f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, "
+        f"median of {args.steps} steps after {args.warmup} warm-up.\n\n"
     )
     print("\n" + header + table)
     if args.record:
