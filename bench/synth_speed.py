@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -18,22 +19,31 @@ from pathlib import Path
 from dipe.synth import SynthConfig, generate
 
 
-def _fps(config: SynthConfig, workers: int) -> tuple[float, float]:
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished worker processes (user + system)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _measure(config: SynthConfig, workers: int) -> tuple[float, float, float]:
+    """(frames per second of wall time, wall seconds, CPU milliseconds per frame)."""
     with tempfile.TemporaryDirectory() as tmp:
+        cpu0 = _cpu_seconds()
         start = time.perf_counter()
         generate(Path(tmp) / "out", config, progress=False, workers=workers)
         elapsed = time.perf_counter() - start
-    return config.total_frames / elapsed, elapsed
+        cpu = _cpu_seconds() - cpu0
+    return config.total_frames / elapsed, elapsed, 1000 * cpu / config.total_frames
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=30, help="frames per measurement (one sequence)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--skip-demo", action="store_true", help="do not time the whole demo preset")
     args = parser.parse_args()
+    load_before = os.getloadavg()[0]
 
     rows = []
     for width, height in ((640, 192), (320, 96)):
@@ -47,25 +57,30 @@ def main() -> None:
             train_frames=args.frames,
         )
         for workers in sorted({1, args.workers}):
-            fps, elapsed = _fps(config, workers)
-            rows.append((f"{width}x{height}, {args.frames} frames", workers, f"{fps:.1f}", f"{elapsed:.1f}"))
+            fps, elapsed, cpu = _measure(config, workers)
+            rows.append(
+                (f"{width}x{height}, {args.frames} frames", workers, f"{fps:.1f}", f"{elapsed:.1f}", f"{cpu:.0f}")
+            )
     if not args.skip_demo:
         demo = SynthConfig.preset("demo")
-        fps, elapsed = _fps(demo, args.workers)
+        fps, elapsed, cpu = _measure(demo, args.workers)
         rows.append(
             (
                 f"demo preset ({demo.total_frames} frames, 320x96)",
                 args.workers,
                 f"{fps:.1f}",
                 f"{elapsed:.1f}",
+                f"{cpu:.0f}",
             )
         )
 
-    cpu = platform.processor() or platform.machine()
-    print(f"machine: {cpu}, {os.cpu_count()} CPUs, python {platform.python_version()}")
+    processor = platform.processor() or platform.machine()
+    print(f"machine: {processor}, {os.cpu_count()} CPUs, python {platform.python_version()}")
     print()
-    print("| what | workers | frames/s | seconds |")
-    print("| --- | --- | --- | --- |")
+    print(f"load average before: {load_before:.1f} (other processes share the CPUs: compare CPU ms/frame)")
+    print()
+    print("| what | workers | frames/s | wall s | CPU ms/frame |")
+    print("| --- | --- | --- | --- | --- |")
     for row in rows:
         print("| " + " | ".join(str(v) for v in row) + " |")
 

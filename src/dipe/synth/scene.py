@@ -315,9 +315,11 @@ def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) ->
     movers: list[MovingCar] = []
     lead_distance = np.full(n_frames, np.inf)
     if rng.random() < config.lead_car_probability:
+        # distance 9-42 m, changing by at most 0.15 m/frame: the lead car keeps near the ego speed
         mean = rng.uniform(14.0, 30.0)
-        amp = rng.uniform(2.0, min(mean - 9.0, 12.0))
-        d = mean + amp * np.sin(2 * np.pi * t / rng.uniform(80.0, 250.0) + rng.uniform(0, 2 * np.pi))
+        period = rng.uniform(100.0, 300.0)
+        amp = rng.uniform(1.0, min(mean - 9.0, 12.0, 0.15 * period / (2 * np.pi)))
+        d = mean + amp * np.sin(2 * np.pi * t / period + rng.uniform(0, 2 * np.pi))
         lead_distance = d
         movers.append(MovingCar(_random_car(rng), SAME_DIRECTION, z + d, np.full(n_frames, LANE), 0.0))
     cam_z_at = np.interp  # camera z at fractional frames (extrapolated linearly below)
