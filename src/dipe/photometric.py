@@ -16,11 +16,6 @@ SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 
 
-def _flatten(x: Tensor) -> tuple[Tensor, tuple[int, ...]]:
-    lead = tuple(x.shape[:-3])
-    return x.reshape(-1, *x.shape[-3:]), lead
-
-
 def _broadcast(a: Tensor, b: Tensor, names: tuple[str, str]) -> tuple[Tensor, Tensor]:
     if a.ndim < 3 or b.ndim < 3:
         raise ValueError(f"{names[0]} and {names[1]} must be [..., C, H, W], got {tuple(a.shape)} and {tuple(b.shape)}")
@@ -33,26 +28,29 @@ def _broadcast(a: Tensor, b: Tensor, names: tuple[str, str]) -> tuple[Tensor, Te
     return a.expand(shape), b.expand(shape)
 
 
+def _box3(x: Tensor) -> Tensor:
+    """3x3 mean with reflection padding over the last two dims of ``[..., C, H, W]``."""
+    flat = x.reshape(-1, *x.shape[-3:])
+    out = F.avg_pool2d(F.pad(flat, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    return out.reshape(x.shape)
+
+
 def dssim(a: Tensor, b: Tensor) -> Tensor:
     """Structural dissimilarity ``clamp((1 - SSIM(a, b)) / 2, 0, 1)`` per channel and pixel.
 
     SSIM over 3x3 windows (mean filter) with reflection padding, ``C1 = 0.01^2``, ``C2 = 0.03^2``.
-    Shapes: ``a``, ``b`` broadcastable ``[..., C, H, W]`` -> ``[..., C, H, W]``.
+    Shapes: ``a``, ``b`` broadcastable ``[..., C, H, W]`` -> the broadcast shape. The statistics of each
+    input are computed at its own shape, so a target ``[B, 1, 3, H, W]`` compared with ``S`` source views
+    ``[B, S, 3, H, W]`` has its mean and variance computed once, not ``S`` times.
     """
-    a, b = _broadcast(a, b, ("a", "b"))
-    x, lead = _flatten(a)
-    y, _ = _flatten(b)
-    x = F.pad(x, (1, 1, 1, 1), mode="reflect")
-    y = F.pad(y, (1, 1, 1, 1), mode="reflect")
-    mu_x = F.avg_pool2d(x, 3, 1)
-    mu_y = F.avg_pool2d(y, 3, 1)
-    sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x * mu_x
-    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y * mu_y
-    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
-    numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
-    denominator = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
-    out = torch.clamp((1 - numerator / denominator) / 2, 0.0, 1.0)
-    return out.reshape(*lead, *out.shape[-3:])
+    _broadcast(a, b, ("a", "b"))
+    mu_a, mu_b = _box3(a), _box3(b)
+    var_a = _box3(a * a) - mu_a * mu_a
+    var_b = _box3(b * b) - mu_b * mu_b
+    cov = _box3(a * b) - mu_a * mu_b
+    numerator = (2 * mu_a * mu_b + SSIM_C1) * (2 * cov + SSIM_C2)
+    denominator = (mu_a * mu_a + mu_b * mu_b + SSIM_C1) * (var_a + var_b + SSIM_C2)
+    return torch.clamp((1 - numerator / denominator) / 2, 0.0, 1.0)
 
 
 def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
@@ -63,7 +61,7 @@ def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tens
     """
     if not 0.0 <= alpha <= 1.0:
         raise ValueError(f"alpha must be in [0, 1], got {alpha}")
-    pred, target = _broadcast(pred, target, ("pred", "target"))
+    _broadcast(pred, target, ("pred", "target"))
     l1 = (pred - target).abs().mean(dim=-3, keepdim=True)
     if alpha == 0.0:
         return l1
