@@ -46,6 +46,7 @@ __all__ = [
 
 PRECISIONS = ("32", "16-mixed", "bf16-mixed", "64")
 POSE_MODES = ("pairs", "all")
+COMPILE_MODES = ("off", "objective", "all")
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
 
 
@@ -111,6 +112,8 @@ class TrainerConfig:
     checkpoint_every_n_steps: int = 1000  # 0: only at the end of each epoch
     val_every_n_epochs: int = 1
     progress_bar: bool = True
+    channels_last: bool = False  # NHWC activations: faster convolutions with oneDNN/cuDNN (bench/train_step.py)
+    compile: str = "off"  # torch.compile: "off", "objective" (fuses the loss's elementwise work), "all"
 
 
 @dataclass
@@ -243,7 +246,7 @@ def _from_dict(cls: type, data: Any, prefix: str) -> Any:
         key = str(key)
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
-            hint = f" (did you mean {prefix}{close[0]!r}?)" if close else ""
+            hint = f" (did you mean '{prefix}{close[0]}'?)" if close else ""
             raise ValueError(
                 f"unknown config key {prefix + key!r}{hint}; valid keys in {where}: {', '.join(names)}"
             )
@@ -488,6 +491,8 @@ def validate_config(config: RunConfig) -> None:
 
     if t.precision not in PRECISIONS:
         raise ValueError(f"config key 'trainer.precision': {t.precision!r} is not one of {PRECISIONS}")
+    if t.compile not in COMPILE_MODES:
+        raise ValueError(f"config key 'trainer.compile': {t.compile!r} is not one of {COMPILE_MODES}")
     if t.accelerator not in ACCELERATORS:
         raise ValueError(f"config key 'trainer.accelerator': {t.accelerator!r} is not one of {ACCELERATORS}")
     on_cpu = t.accelerator == "cpu" or (t.accelerator == "auto" and not _cuda_available())

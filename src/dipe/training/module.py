@@ -18,6 +18,7 @@ from dipe import __version__
 from dipe.config import RunConfig, config_from_dict, config_to_dict
 from dipe.data.sample import Batch
 from dipe.geometry import disp_to_depth
+from dipe.objective import dipe_objective
 from dipe.training.step import StepOutput, compute_losses
 
 __all__ = [
@@ -107,6 +108,17 @@ class DiPEModule(L.LightningModule):
         for net in (self.depth_net, self.pose_net):
             if hasattr(net, "validate"):
                 net.validate = False
+        self.objective_fn = dipe_objective
+        t = self.config.trainer
+        if t.channels_last:
+            self.depth_net.to(memory_format=torch.channels_last)
+            self.pose_net.to(memory_format=torch.channels_last)
+        if t.compile in ("objective", "all"):
+            # Fuses the loss's elementwise chains (SSIM, warping, masks): one graph per scale shape.
+            self.objective_fn = torch.compile(dipe_objective, dynamic=False)
+        if t.compile == "all":
+            self.depth_net = torch.compile(self.depth_net, dynamic=False)
+            self.pose_net = torch.compile(self.pose_net, dynamic=False)
         self.last_step: StepOutput | None = None
         self._last_finite: dict[str, Tensor] = {}
 
@@ -117,7 +129,7 @@ class DiPEModule(L.LightningModule):
     # -- steps ------------------------------------------------------------------------------------
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
-        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective)
+        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
         scalars = step_scalars(out)
         if not bool(torch.isfinite(out.loss)):
             last = {
@@ -139,7 +151,7 @@ class DiPEModule(L.LightningModule):
         return out.loss
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
-        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective)
+        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
         n = len(batch)
         self.log("val/loss", out.loss, prog_bar=True, batch_size=n, sync_dist=True)
         self.log("val/photometric", out.objective.photometric[0], batch_size=n, sync_dist=True)

@@ -8,6 +8,7 @@ on the batch's device.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -37,11 +38,16 @@ class StepOutput:
 
 
 def compute_losses(
-    batch: Batch, depth_net: nn.Module, pose_net: nn.Module, config: ObjectiveConfig
+    batch: Batch,
+    depth_net: nn.Module,
+    pose_net: nn.Module,
+    config: ObjectiveConfig,
+    objective_fn: Callable[..., ObjectiveOutput] = dipe_objective,
 ) -> StepOutput:
     """Forward both networks on ``batch`` (already on its device) and evaluate the objective.
 
     ``batch.frames``: ``[B, F, 3, H, W]`` in the order of ``batch.offsets`` (target included).
+    ``objective_fn`` is :func:`dipe.objective.dipe_objective` or a compiled version of it.
     """
     target_index = batch.target_index
     network_frames = batch.network_frames
@@ -53,5 +59,5 @@ def compute_losses(
         disps32 = [d.float() for d in disps]
         T = pose.T_target_to_source.float()
         pyramid = image_pyramid(batch.frames.float(), config.num_scales)
-        objective = dipe_objective(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
+        objective = objective_fn(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
     return StepOutput(loss=objective.loss, objective=objective, disps=disps32, T_target_to_source=T)
