@@ -260,6 +260,10 @@ def test_outputs_that_would_collide_are_refused(tmp_path):
         _image(tmp_path / sub / "000001.png", 40, 30)
     with pytest.raises(ValueError, match="same outputs"):
         collect_inputs([str(tmp_path / "a"), str(tmp_path / "b")])
+    (tmp_path / "a" / "clip.mp4").write_bytes(b"")
+    _image(tmp_path / "a" / "clip_000003.png", 40, 30)
+    with pytest.raises(ValueError, match="frame 000003 of video clip"):
+        collect_inputs([str(tmp_path / "a" / "clip.mp4"), str(tmp_path / "a" / "clip_000003.png")])
 
 
 def test_atomic_write_leaves_nothing_on_failure(tmp_path):

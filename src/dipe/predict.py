@@ -191,7 +191,12 @@ def predict_images(
     prediction with a batch axis.
     """
     if isinstance(image, (list, tuple)):
-        frames = [to_image_batch(x)[0][0] for x in image]
+        frames = []
+        for x in image:
+            batch, batched = to_image_batch(x)
+            if batched:
+                raise ValueError(f"a list holds single images, got a batch of shape {tuple(batch.shape)}")
+            frames.append(batch[0])
         return [_prediction(d) for d in _infer(model, frames, batch_size)]
     images, batched = to_image_batch(image)
     disps = _infer(model, list(images), batch_size)
@@ -284,8 +289,12 @@ def collect_inputs(inputs: Sequence[str | os.PathLike]) -> list[InputItem]:
                 "run them into different --out folders"
             )
         seen[item.stem] = item.path
-    unique = list({item.path.resolve(): item for item in items}.values())
-    return unique
+    videos = {item.stem for item in items if item.kind == "video"}
+    for item in items:
+        head, _, tail = item.stem.rpartition("_")
+        if item.kind == "image" and head in videos and len(tail) == 6 and tail.isdigit():
+            raise ValueError(f"{item.path} would overwrite the outputs of frame {tail} of video {head}")
+    return list({item.path.resolve(): item for item in items}.values())
 
 
 def _read_image(path: Path) -> np.ndarray:
