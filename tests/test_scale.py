@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import shared_data
 
 from dipe.scale import camera_height_scale, fit_ground_plane
 
@@ -133,3 +134,25 @@ def test_synthetic_benchmark_ground_truth_divided_by_random_factors():
         errors.append(abs(scale / factor - 1))
     assert len(errors) == config.test_frames
     assert float(np.median(errors)) < 0.01, errors
+
+
+def test_real_kitti_velodyne_gives_the_known_camera_height():
+    """Real data: Velodyne ground truth projected into KITTI camera 2 (sparse; empty pixels dropped) puts
+    the road 1.65 m (KITTI's published camera height) below the camera, within 3%."""
+    import torch
+
+    from dipe.data.ground_truth import project_velodyne, read_raw_calib, read_velodyne, velodyne_path
+    from dipe.geometry import intrinsics_from_integer_centres
+
+    day = shared_data("kitti_raw_sample", "2011_09_26")
+    calib = read_raw_calib(day)
+    width, height = calib.image_size[2]
+    K_cam2 = intrinsics_from_integer_centres(torch.from_numpy(calib.P_rect[2][:, :3].copy())).numpy()
+    heights = []
+    for frame in (0, 18, 39):
+        scan = read_velodyne(velodyne_path(day, "2011_09_26_drive_sample_sync", frame))
+        depth = project_velodyne(scan, calib.velo_to_image(2), width, height)
+        scale, plane = camera_height_scale(depth, K_cam2, 1.65)
+        assert scale == pytest.approx(1.65 / plane.height)
+        heights.append(plane.height)
+    assert all(h == pytest.approx(1.65, rel=0.03) for h in heights), heights
