@@ -341,7 +341,11 @@ def paired_difference(
     for _ in range(resamples):
         pick = rng.integers(0, len(blocks), len(blocks))
         idx = np.concatenate([blocks[k] for k in pick])
-        stats.append(np.sum(w[idx] * diff[idx]) / np.sum(w[idx]))
+        total = np.sum(w[idx])
+        if total > 0:  # a resample of only zero-weight frames says nothing
+            stats.append(np.sum(w[idx] * diff[idx]) / total)
+    if not stats:
+        return Difference(value, float("nan"), float("nan"), len(names))
     low, high = np.percentile(stats, [2.5, 97.5])
     return Difference(value, float(low), float(high), len(names))
 
@@ -438,8 +442,8 @@ def ablation_report(results: Sequence[VariantResult], figs: dict[str, str], head
             r.description,
             *[r.depth["all"][k] for k in keys],
             r.global_step,
-            round(r.train_wall_s, 1),
-            round(r.peak_rss_mib),
+            f"{r.train_wall_s:.0f}",
+            f"{r.peak_rss_mib:.0f}",
         ]
         for r in results
     ]
@@ -463,7 +467,7 @@ def ablation_report(results: Sequence[VariantResult], figs: dict[str, str], head
         )
     pose = Table(
         ["variant", "ATE 5-frame snippets (m)", "trajectory ATE, Sim(3) (m)", "eval (s)"],
-        [[r.name, r.pose_ate, r.trajectory_ate, round(r.eval_wall_s, 1)] for r in results],
+        [[r.name, r.pose_ate, r.trajectory_ate, f"{r.eval_wall_s:.0f}"] for r in results],
         digits=4,
     )
     sections = [

@@ -65,7 +65,9 @@ def _run(args: argparse.Namespace) -> int:
     print()
     print(result.table_markdown)
     ref, got = result.reference_abs_rel, result.abs_rel
-    print(f"AbsRel {got:.3f} vs {ref:.3f} for the row-prior reference ({(ref - got) / ref:+.0%} better).")
+    change = (ref - got) / ref
+    word = "lower (better)" if change > 0 else "higher (worse: train longer)"
+    print(f"AbsRel {got:.3f} vs {ref:.3f} for the row-prior reference: {abs(change):.0%} {word}.")
     print(f"report: {result.report_html.resolve()}")
     print(f"        {result.report_md.resolve()}")
     return 0

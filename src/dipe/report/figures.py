@@ -130,8 +130,7 @@ def picture_grid(rows: Sequence[GridRow], path: str | Path, title: str = "") -> 
                 ax.imshow(data, interpolation="nearest", **kw)
             if i == 0:
                 ax.set_title(columns[j], fontsize=9)
-        label = row.name + (f"\n{row.note}" if row.note else "")
-        axes[i, 0].set_ylabel(label, fontsize=7)
+        axes[i, 0].set_xlabel(row.name + (f"  ·  {row.note}" if row.note else ""), fontsize=7, loc="left")
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()

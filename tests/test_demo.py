@@ -1,0 +1,200 @@
+"""``dipe demo``: early errors, the pieces, and the whole pipeline end to end at a tiny size."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from dipe.cli import main
+from dipe.demo import (
+    DemoOptions,
+    _pick_oncoming,
+    check_budget,
+    check_writable_folder,
+    pick_precision,
+    run_demo,
+)
+from dipe.report import broken_links, local_references
+
+TINY_OVERRIDES = {"data.batch_size": 4, "data.val_batch_size": 2, "data.num_workers": 0}
+
+
+def _tiny():
+    from dipe.synth import SynthConfig
+
+    return SynthConfig.preset("tiny", test_frames=7)  # pose snippets need 5 frames
+
+
+@pytest.mark.parametrize("minutes", [0, -1, float("nan"), float("inf"), "ten"])
+def test_budget_must_be_positive(minutes):
+    with pytest.raises(ValueError, match="--minutes"):
+        check_budget(minutes)
+
+
+def test_budget_in_seconds():
+    assert check_budget(2.5) == 150.0
+
+
+def test_cli_rejects_zero_minutes_before_any_work(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["demo", "--minutes", "0", "--out", str(out)]) == 2
+    assert "--minutes must be a positive number" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_output_folder_that_is_a_file(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(NotADirectoryError, match="is not a folder"):
+        check_writable_folder(f)
+    assert main(["demo", "--minutes", "1", "--out", str(f / "sub")]) == 2
+    assert "file" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc")
+def test_unwritable_output_folder_is_a_clear_error(capsys):
+    # /proc refuses new folders even for root, where file permissions would not.
+    with pytest.raises(ValueError, match="/proc/dipe-demo-out is not writable"):
+        check_writable_folder("/proc/dipe-demo-out")
+    assert main(["demo", "--minutes", "1", "--out", "/proc/dipe-demo-out"]) == 2
+    assert "not writable" in capsys.readouterr().err
+
+
+def test_precision_choice():
+    assert pick_precision("cpu") in ("32", "bf16-mixed")
+    if not torch.cuda.is_available():
+        assert pick_precision("cuda") == "32"
+
+
+def test_pick_oncoming_prefers_big_cars_and_spreads_frames():
+    def sample(name, pixels):
+        m = torch.zeros(1, 4, 4, dtype=torch.uint8)
+        m.view(-1)[:pixels] = 2
+        return SimpleNamespace(name=name, motion=m)
+
+    samples = [sample("test/000/000001", 9), sample("test/000/000002", 10), sample("test/000/000010", 3),
+               sample("test/001/000002", 5), sample("test/001/000004", 1)]
+    # 000/000002 (10 px) first; 000/000001 is too close to it; then 001/000002, then 000/000010.
+    assert _pick_oncoming(samples, 3, min_gap=6) == [1, 3, 2]
+    assert _pick_oncoming(samples, 10, min_gap=1) == [1, 0, 3, 2, 4]
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """One tiny demo: 7-frame test sequence, one training step, everything else real."""
+    out = tmp_path_factory.mktemp("demo")
+    options = DemoOptions(out=out, minutes=1, synth=_tiny(), max_steps=1, overrides=TINY_OVERRIDES,
+                          progress=False, grid_rows=2)
+    lines: list[str] = []
+    result = run_demo(options, printer=lines.append)
+    return SimpleNamespace(out=out, options=options, result=result, lines=lines)
+
+
+def test_demo_writes_every_artefact(demo_run):
+    out = demo_run.out
+    for name in ("report.html", "report.md", "metrics.json", "train/config.yaml", "train/checkpoints/last.ckpt",
+                 "train/metrics.jsonl", "eval/depth/metrics.json", "eval/depth/per_image.csv",
+                 "eval/pose/000/metrics.json"):
+        assert (out / name).is_file(), name
+    # Only last.ckpt is kept (each checkpoint is hundreds of MB), and it is a file, not a dangling link.
+    assert [p.name for p in (out / "train" / "checkpoints").iterdir()] == ["last.ckpt"]
+    assert not (out / "train" / "checkpoints" / "last.ckpt").is_symlink()
+    figures = {p.name for p in (out / "figures").iterdir()}
+    assert {"masks_oncoming.png", "error_histograms.png", "training_curves.png", "trajectory_000.png"} <= figures
+    assert demo_run.result.training.global_step == 1
+
+
+def test_demo_metrics_parse_and_agree_with_the_evaluation(demo_run):
+    m = json.loads((demo_run.out / "metrics.json").read_text())
+    depth = m["depth"]
+    for key in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"):
+        assert math.isfinite(depth["all"][key])
+        assert math.isfinite(m["reference_row_prior"]["all"][key])
+    assert {"static", "same_direction", "oncoming"} <= set(depth)
+    assert 0 < depth["all"]["abs_rel"] < 5 and 0 <= depth["all"]["a1"] <= 1
+    runner = json.loads((demo_run.out / "eval" / "depth" / "metrics.json").read_text())
+    assert depth["all"]["abs_rel"] == pytest.approx(runner["abs_rel"])
+    # The per-class reference is computed by this module, the overall one by the runner: they must agree.
+    assert m["reference_row_prior"]["all"]["abs_rel"] == pytest.approx(runner["reference_row_mean"]["abs_rel"])
+    assert m["pose"]["sequences"][0]["snippets"] == 7 - 5 + 1
+    assert m["training"]["status"] == "trained"
+    assert m["timings_s"]["train_s"] > 0
+
+
+def test_demo_report_is_self_contained_and_complete(demo_run):
+    html = demo_run.out / "report.html"
+    assert broken_links(html) == []
+    refs = set(local_references(html))
+    assert {"figures/masks_oncoming.png", "figures/error_histograms.png", "figures/training_curves.png",
+            "figures/trajectory_000.png"} <= refs
+    text = html.read_text()
+    assert "row-prior reference" in text and "oncoming cars" in text
+    md = (demo_run.out / "report.md").read_text()
+    assert "| **DiPE (this run): all** |" in md
+    assert "from scratch" in md or "ImageNet" in md
+    assert "AbsRel" in demo_run.result.table_markdown
+
+
+def test_rerun_reuses_the_finished_training(demo_run):
+    lines: list[str] = []
+    result = run_demo(demo_run.options, printer=lines.append)
+    assert result.training.status == "reused"
+    assert any("reusing the finished run" in line for line in lines)
+    assert any("reusing the synthetic benchmark" in line for line in lines)
+    assert result.abs_rel == pytest.approx(demo_run.result.abs_rel)
+
+
+def test_interrupted_training_leaves_no_report_and_resumes(demo_run, monkeypatch, tmp_path):
+    """Ctrl-C during training (Lightning exits with SystemExit): no report, not even the stale one; the
+    next run of the same configuration resumes from last.ckpt."""
+    import shutil
+
+    import dipe.training.run as run_module
+
+    out = tmp_path / "again"
+    shutil.copytree(demo_run.out, out, ignore=shutil.ignore_patterns("eval", "figures"))
+    (out / "train" / "dipe_stage_done.json").unlink()  # as if it had been stopped before the end
+    calls = []
+
+    def interrupted(config, resume=None, printer=print):
+        calls.append(resume)
+        raise SystemExit(1)
+
+    monkeypatch.setattr(run_module, "train", interrupted)
+    options = DemoOptions(out=out, minutes=1, data=out / "data", synth=_tiny(), max_steps=2,
+                          overrides=TINY_OVERRIDES, progress=False)
+    with pytest.raises(KeyboardInterrupt, match="run the same command again"):
+        run_demo(options, printer=lambda _: None)
+    assert calls == [None]  # another data path -> another config -> fresh start, not a resume of the copy
+    for name in ("report.html", "report.md", "metrics.json"):
+        assert not (out / name).exists(), name
+
+    # Same configuration as the stopped run -> resume from its last checkpoint.
+    (out / "train" / "checkpoints").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(demo_run.out / "train" / "checkpoints" / "last.ckpt", out / "train" / "checkpoints" / "last.ckpt")
+    from dipe.config import save_config
+    from dipe.demo import demo_config
+
+    config = demo_config(out / "data", out / "train", 48, "cpu", 0, 2, False, TINY_OVERRIDES)
+    save_config(config, out / "train" / "config.yaml")
+    calls.clear()
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(options, printer=lambda _: None)
+    assert calls == ["last"]
+
+
+def test_reference_row_prior_is_a_real_baseline(demo_run):
+    """The row prior must be a fair predictor: computed from training depths, finite and positive per row."""
+    from dipe.data.synth import SynthDataset
+    from dipe.demo import _row_prior
+
+    prior = _row_prior(SynthDataset(demo_run.out / "data", "train", offsets=(0,)))
+    assert prior.shape == (64,)
+    assert np.all(np.isfinite(prior)) and np.all(prior > 0)
+    assert prior[-1] < prior[len(prior) // 2]  # the road below the horizon is nearer at the bottom
