@@ -269,10 +269,16 @@ def warp(
             raise ValueError(f"K must have shape {(B, 3, 3)}, got {tuple(K.shape)}")
         for name, t in (("source", source), ("depth", depth), ("T_target_to_source", T_target_to_source), ("K", K)):
             check_finite(name, t)
-    H, W = source.shape[-2:]
+    B, _, H, W = depth.shape
     K = K.to(depth.dtype)
-    points = backproject(depth, torch.linalg.inv(K))
-    pixels = project(points, K, T_target_to_source.to(depth.dtype))
+    T = T_target_to_source.to(depth.dtype)
+    # K (R D K^-1 p + t) = D (K R K^-1) p + K t: one 3x3 product per pixel instead of back-projecting,
+    # transforming and projecting separately (the same map, fewer passes over the image).
+    M = K @ T[:, :3, :3] @ torch.linalg.inv(K)
+    pix = pixel_grid(H, W, device=depth.device, dtype=depth.dtype)
+    cam = (M @ pix) * depth.reshape(B, 1, H * W) + K @ T[:, :3, 3:]
+    z = cam[:, 2:3]
+    pixels = cam[:, :2] / torch.where(z > 1e-6, z, torch.full_like(z, 1e-6))
     grid = pixels_to_grid(pixels, H, W)
     warped = F.grid_sample(source, grid.to(source.dtype), mode="bilinear", padding_mode="border", align_corners=False)
     return warped, grid
