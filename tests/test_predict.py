@@ -176,6 +176,43 @@ def test_chained_poses_follow_a_forward_motion():
     np.testing.assert_allclose(poses[2], np.linalg.inv(yaw @ yaw), atol=1e-12)
 
 
+class _ForwardPose:
+    """A stand-in pose network for a camera driving 1 unit forward per frame: ``T_{t->s}`` moves points
+    by ``-s`` along z. Checks which frames go into each snippet and how the results are chained."""
+
+    height, width = 32, 48
+
+    def __init__(self, mode: str, offsets: tuple[int, ...]) -> None:
+        self.pose_mode, self.offsets, self.calls = mode, offsets, []
+
+    def predict(self, frames: torch.Tensor, offsets) -> torch.Tensor:
+        self.calls.append((tuple(frames.shape), tuple(offsets)))
+        sources = [o for o in offsets if o != 0]
+        T = torch.eye(4, dtype=torch.float64).repeat(frames.shape[0], len(sources), 1, 1)
+        for j, s in enumerate(sources):
+            T[:, j, 2, 3] = -float(s)
+        return T
+
+
+@pytest.mark.parametrize(("mode", "offsets"), [("pairs", (0, -1, 1)), ("all", (0, -1, 1)), ("all", (0, -2, -1, 1, 2))])
+def test_sequence_poses_chain_to_a_straight_drive(mode, offsets):
+    from dipe.predict import sequence_poses
+
+    model = _ForwardPose(mode, offsets)
+    frames = [np.zeros((20, 30, 3), np.uint8)] * 6
+    T = sequence_poses(model, frames, batch_size=4)
+    np.testing.assert_allclose(chain_relative_poses(T)[:, 2, 3], [0, 1, 2, 3, 4, 5], atol=1e-12)
+    F = 2 if mode == "pairs" else len(offsets)
+    assert all(shape[1:] == (F, 3, 32, 48) for shape, _ in model.calls)  # resized to the pose network
+
+
+def test_sequence_too_short_for_the_window():
+    from dipe.predict import sequence_poses
+
+    with pytest.raises(ValueError, match="too short"):
+        sequence_poses(_ForwardPose("all", (0, -2, -1, 1, 2)), [np.zeros((20, 30, 3), np.uint8)] * 3)
+
+
 # -- files ----------------------------------------------------------------------------------------
 
 

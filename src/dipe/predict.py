@@ -703,36 +703,37 @@ class _Runner:
 def _relative_poses(pose_model: Any, frames: list[Tensor], batch_size: int) -> np.ndarray:
     """Frames ``[3, h, w]`` (uint8, or float in [0, 1]) of one video -> ``T_{t -> t+1}`` ``[N-1, 4, 4]``.
 
-    ``"pairs"`` networks see each consecutive pair directly. ``"all"`` networks see a window of their
-    training offsets around a target; ``t -> t+1`` is read from the target ``t`` when the window fits,
-    else from the target ``t+1`` (``T_{t+1 -> t}``, inverted) near the end of the video.
+    ``"pairs"`` networks see each consecutive pair directly (offsets ``(0, 1)``). ``"all"`` networks see
+    a window of their training offsets around a target ``c`` that holds both ``t`` and ``t+1``; the
+    target nearest to ``t`` whose window fits in the video is used, and
+    ``T_{t->t+1} = T_{c->t+1} T_{c->t}^-1`` (``T_{c->c}`` is the identity).
     """
     N = len(frames)
     mode = getattr(pose_model, "pose_mode", "pairs")
-    offsets = tuple(getattr(pose_model, "offsets", (0, -1, 1)))
-    jobs: list[tuple[int, tuple[int, ...], int, bool]] = []  # (target, offsets, source column, invert)
-    if mode == "pairs":
-        jobs = [(t, (0, 1), 0, False) for t in range(N - 1)]
-    else:
-        lo, hi = min(offsets), max(offsets)
-        sources = [o for o in offsets if o != 0]
-        for t in range(N - 1):
-            if 1 in offsets and t + lo >= 0 and t + hi < N:
-                jobs.append((t, offsets, sources.index(1), False))
-            elif -1 in offsets and t + 1 + lo >= 0 and t + 1 + hi < N:
-                jobs.append((t + 1, offsets, sources.index(-1), True))
-            else:
-                raise _InputError(
-                    f"video of {N} frames is too short for this pose network's window {offsets}"
-                )
+    offsets = (0, 1) if mode == "pairs" else tuple(int(o) for o in getattr(pose_model, "offsets", (0, -1, 1)))
+    sources = [o for o in offsets if o != 0]
+    lo, hi = min(offsets), max(offsets)
+    jobs: list[tuple[int, int | None, int | None]] = []  # (target c, column of t, column of t+1); None = c
+    for t in range(N - 1):
+        fits = [
+            c
+            for c in range(t - hi, t + 1 - lo + 1)
+            if c + lo >= 0 and c + hi < N and (t - c) in offsets and (t + 1 - c) in offsets
+        ]
+        if not fits:
+            raise _InputError(f"video of {N} frames is too short for this pose network's window {offsets}")
+        c = min(fits, key=lambda c: (abs(c - t), c))
+        jobs.append((c, None if c == t else sources.index(t - c), None if c == t + 1 else sources.index(t + 1 - c)))
     out = np.zeros((N - 1, 4, 4))
     for start in range(0, len(jobs), batch_size):
         chunk = jobs[start : start + batch_size]
-        snippet = torch.stack([torch.stack([frames[c + o] for o in offs]) for c, offs, _, _ in chunk])
+        snippet = torch.stack([torch.stack([frames[c + o] for o in offsets]) for c, _, _ in chunk])
         snippet = snippet.float() / 255.0 if snippet.dtype == torch.uint8 else snippet.float()  # [B, F, 3, h, w]
-        T = pose_model.predict(snippet, chunk[0][1]).double().cpu().numpy()  # [B, S, 4, 4]
-        for k, (_, _, column, invert) in enumerate(chunk):
-            out[start + k] = np.linalg.inv(T[k, column]) if invert else T[k, column]
+        T = pose_model.predict(snippet, offsets).double().cpu().numpy()  # [B, S, 4, 4]
+        for k, (_, col_t, col_next) in enumerate(chunk):
+            to_t = np.eye(4) if col_t is None else T[k, col_t]
+            to_next = np.eye(4) if col_next is None else T[k, col_next]
+            out[start + k] = to_next @ np.linalg.inv(to_t)
     return out
 
 
