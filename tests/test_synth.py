@@ -164,7 +164,7 @@ def test_calib_and_poses_parse_with_the_kitti_readers(dataset_root):
     np.testing.assert_allclose(P[:, 3], 0)
     poses = read_poses(seq / "poses.txt")
     assert poses.shape == (10, 4, 4)
-    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
+    np.testing.assert_array_equal(poses[0], np.eye(4))
     R = poses[:, :3, :3]
     np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-7)
     steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
@@ -305,9 +305,7 @@ def test_existing_output_is_refused_unless_overwrite(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    config = SynthConfig.preset(
-        "tiny", width=32, height=32, train_frames=2, val_sequences=0, test_sequences=0
-    )
+    config = SynthConfig.preset("tiny", width=32, height=32, train_frames=2, val_sequences=0, test_sequences=0)
     with pytest.raises(FileExistsError, match="--overwrite"):
         generate(out, config, progress=False)
     with pytest.raises(FileExistsError, match="does not look like"):

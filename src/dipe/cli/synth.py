@@ -13,18 +13,14 @@ def register(subparsers) -> None:
         "Flags given explicitly override the preset.",
     )
     p.add_argument("--out", required=True, help="output folder (must be empty or absent, unless --overwrite)")
-    p.add_argument(
-        "--preset", default="demo", choices=["tiny", "demo", "full"], help="starting point (default demo)"
-    )
+    p.add_argument("--preset", default="demo", choices=["tiny", "demo", "full"], help="starting point (default demo)")
     p.add_argument("--seed", type=int, help="master seed (default 0)")
     p.add_argument("--size", help="image size WIDTHxHEIGHT, e.g. 640x192")
     p.add_argument("--train-sequences", type=int, metavar="A")
     p.add_argument("--val-sequences", type=int, metavar="B")
     p.add_argument("--test-sequences", type=int, metavar="C")
     p.add_argument("--frames", type=int, metavar="F", help="frames per sequence (all splits)")
-    p.add_argument(
-        "--oncoming-fraction", type=float, help="fraction of frames with an oncoming car 5-40 m ahead"
-    )
+    p.add_argument("--oncoming-fraction", type=float, help="fraction of frames with an oncoming car 5-40 m ahead")
     p.add_argument("--workers", type=int, default=0, help="parallel processes (0 = one per CPU, at most 8)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dipe synth output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -55,8 +51,6 @@ def run(args: argparse.Namespace) -> int:
     from dipe.synth import generate
 
     config = config_from_args(args)
-    out = generate(
-        args.out, config, overwrite=args.overwrite, progress=not args.no_progress, workers=args.workers
-    )
+    out = generate(args.out, config, overwrite=args.overwrite, progress=not args.no_progress, workers=args.workers)
     print(f"wrote {config.total_frames} frames ({config.width}x{config.height}) to {out}")
     return 0

@@ -192,9 +192,7 @@ class SynthDataset(Dataset):
         present = set(p.name for p in image_dir.iterdir())
         for i in range(n):
             if _frame_name(i) not in present:
-                raise FileNotFoundError(
-                    f"missing frame {image_dir / _frame_name(i)} (poses.txt has {n} frames)"
-                )
+                raise FileNotFoundError(f"missing frame {image_dir / _frame_name(i)} (poses.txt has {n} frames)")
         if len(present) != n:
             raise ValueError(f"{image_dir}: {len(present)} images but {path / 'poses.txt'} has {n} poses")
         flags = {}

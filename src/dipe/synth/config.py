@@ -140,13 +140,10 @@ class SynthConfig:
         if self.seed < 0:
             raise ValueError(f"synth seed must be >= 0, got {self.seed}")
         if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
-            raise ValueError(
-                f"impossible image size {self.width}x{self.height}: width and height must be in 16..8192"
-            )
+            raise ValueError(f"impossible image size {self.width}x{self.height}: width and height must be in 16..8192")
         if self.width * self.height * self.supersample**2 > 64_000_000:
             raise ValueError(
-                f"image size {self.width}x{self.height} with supersample {self.supersample} "
-                "is too large to render"
+                f"image size {self.width}x{self.height} with supersample {self.supersample} is too large to render"
             )
         if not 1 <= self.supersample <= 8:
             raise ValueError(f"synth supersample must be in 1..8, got {self.supersample}")

@@ -52,9 +52,7 @@ def sequence_name(index: int) -> str:
 def intrinsics(config: SynthConfig) -> np.ndarray:
     """Pixel intrinsics ``[3, 3]`` in the continuous convention of :mod:`dipe.geometry`."""
     W, H = config.width, config.height
-    return np.array(
-        [[config.fx_norm * W, 0, 0.5 * W], [0, config.fy_norm * H, 0.5 * H], [0, 0, 1]], np.float64
-    )
+    return np.array([[config.fx_norm * W, 0, 0.5 * W], [0, config.fy_norm * H, 0.5 * H], [0, 0, 1]], np.float64)
 
 
 def sequence_scene(config: SynthConfig, split: str, index: int) -> Scene:
@@ -204,9 +202,7 @@ def generate(
             tmp = Path(chunk.folder)
             scene = sequence_scene(config, chunk.split, chunk.index)
             write_poses(tmp / "poses.txt", scene.camera.poses())
-            write_calib(
-                tmp / "calib.txt", intrinsics_to_integer_centres(torch.from_numpy(K)).numpy(), key="P2"
-            )
+            write_calib(tmp / "calib.txt", intrinsics_to_integer_centres(torch.from_numpy(K)).numpy(), key="P2")
             tmp.rename(out / chunk.split / sequence_name(chunk.index))
 
     bar = None

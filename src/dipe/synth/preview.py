@@ -83,9 +83,7 @@ def make_preview(root: str | Path, out: str | Path, count: int = 4) -> Path:
             ax.set_yticks([])
             if col == 0:
                 ax.set_ylabel(f"{split}/{seq}\n{t:06d}", fontsize=7)
-    for col, title in enumerate(
-        ["frame", "depth (log, 3-80 m; sky black)", "motion: same dir. / oncoming / other"]
-    ):
+    for col, title in enumerate(["frame", "depth (log, 3-80 m; sky black)", "motion: same dir. / oncoming / other"]):
         axes[0, col].set_title(title, fontsize=9)
     fig.tight_layout(pad=0.3)
     out = Path(out)
@@ -113,9 +111,7 @@ def make_depth_histogram(root: str | Path, out: str | Path) -> Path:
     ax.set_xticks(range(len(share)), labels, rotation=45, fontsize=7)
     ax.set_xlabel("ground-truth depth (m)")
     ax.set_ylabel("% of pixels with depth")
-    ax.set_title(
-        f"{meta['width']}x{meta['height']}, {meta['statistics']['all']['frames']} frames", fontsize=9
-    )
+    ax.set_title(f"{meta['width']}x{meta['height']}, {meta['statistics']['all']['frames']} frames", fontsize=9)
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,9 +121,7 @@ def make_depth_histogram(root: str | Path, out: str | Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", help="a folder written by dipe synth")
     parser.add_argument("--out", required=True, help="preview PNG")
     parser.add_argument("--hist", help="depth histogram PNG")

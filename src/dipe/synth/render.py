@@ -99,9 +99,7 @@ def _trace_ground(road: S.Road, o: np.ndarray, dx, dy, dz, hits: _Hits) -> None:
 
 
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-_EDGES = np.array(
-    [(a, b) for a in range(8) for b in range(a + 1, 8) if np.abs(_SIGNS[a] - _SIGNS[b]).sum() == 2]
-)
+_EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if np.abs(_SIGNS[a] - _SIGNS[b]).sum() == 2])
 
 
 def _rects(prims: S.Primitives, c_rel: np.ndarray, R: np.ndarray, K: np.ndarray, Ws: int, Hs: int, s: int):
@@ -223,9 +221,7 @@ def _cull(prims: S.Primitives, c_rel: np.ndarray, R: np.ndarray, fx: float) -> n
     return np.nonzero(in_view & big_enough)[0]
 
 
-def trace(
-    scene: S.Scene, frame: int, prims: S.Primitives, K: np.ndarray, rx: np.ndarray, ry: np.ndarray, s: int
-):
+def trace(scene: S.Scene, frame: int, prims: S.Primitives, K: np.ndarray, rx: np.ndarray, ry: np.ndarray, s: int):
     """Depth and hit ids for camera rays ``(rx, ry, 1)`` of ``frame``; returns ``(hits, dirs, c_rel)``."""
     o = scene.camera.centres[frame]
     R = scene.camera.rotations[frame]
@@ -243,9 +239,7 @@ def trace(
 
 
 def _light(nx, ny, nz) -> np.ndarray:
-    return (AMBIENT + DIFFUSE * np.clip(nx * LIGHT[0] + ny * LIGHT[1] + nz * LIGHT[2], 0, 1)).astype(
-        np.float32
-    )
+    return (AMBIENT + DIFFUSE * np.clip(nx * LIGHT[0] + ny * LIGHT[1] + nz * LIGHT[2], 0, 1)).astype(np.float32)
 
 
 def _grey(v: np.ndarray) -> np.ndarray:
@@ -320,10 +314,7 @@ def _facade(u, h, side, fp, tint, texoff, dark: float) -> np.ndarray:
     win_v = tx.band(fh, 1.0, 2.4, fp) * (h > 0.5)
     win_u = tx.box_mask(u + texoff[:, 1] - period / 2, period, 1.3, fp)
     window = win_v * win_u * side
-    wid = (
-        np.floor((u + texoff[:, 1]) / period).astype(np.int64) * 31
-        + np.floor(h / floor_h).astype(np.int64) * 17
-    )
+    wid = np.floor((u + texoff[:, 1]) / period).astype(np.int64) * 31 + np.floor(h / floor_h).astype(np.int64) * 17
     glass_v = tx.noise_tile(5)[wid & 255, (wid >> 8) & 255]
     glass = np.stack([0.12 + 0.25 * glass_v, 0.16 + 0.25 * glass_v, 0.22 + 0.3 * glass_v], axis=1)
     glass = glass * (0.8 + 0.4 * tx.fbm(u * 2, h * 2, fp, scale=6.0, octaves=1, seed=9))[:, None]

@@ -147,9 +147,7 @@ def car_boxes(b: _Builder, car: Car, x: float, z: float, yaw: float, label: int,
     base = np.array([x, ground, z])
     L, W = car.length, car.width
     # chassis (wheels are painted on it), body, cabin (slightly back of centre)
-    b.add(
-        BOX, base + [0, -0.23, 0], (0.48 * W, 0.23, 0.42 * L), yaw, CAR_CHASSIS, label, car.colour, car.texoff
-    )
+    b.add(BOX, base + [0, -0.23, 0], (0.48 * W, 0.23, 0.42 * L), yaw, CAR_CHASSIS, label, car.colour, car.texoff)
     b.add(BOX, base + [0, -0.64, 0], (0.5 * W, 0.32, 0.5 * L), yaw, CAR_BODY, label, car.colour, car.texoff)
     b.add(
         BOX,
@@ -199,8 +197,12 @@ class CameraPath:
         T = np.tile(np.eye(4), (len(self.centres), 1, 1))
         T[:, :3, :3] = self.rotations
         T[:, :3, 3] = self.centres
-        T0_inv = np.linalg.inv(T[0])
-        return T0_inv[None] @ T
+        T0_inv = np.eye(4)
+        T0_inv[:3, :3] = T[0, :3, :3].T
+        T0_inv[:3, 3] = -T[0, :3, :3].T @ T[0, :3, 3]
+        out = T0_inv[None] @ T
+        out[0] = np.eye(4)  # exactly, as in KITTI's own files
+        return out
 
 
 @dataclass(frozen=True)
@@ -337,9 +339,7 @@ def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) ->
             )
             + 42.0
         )
-        movers.append(
-            MovingCar(_random_car(rng), ONCOMING, z_start - v * (t - start), np.full(n_frames, -LANE), np.pi)
-        )
+        movers.append(MovingCar(_random_car(rng), ONCOMING, z_start - v * (t - start), np.full(n_frames, -LANE), np.pi))
     crossings: list[float] = []
     n_cross = rng.poisson(config.crossing_rate * n_frames / 100.0) if config.crossing_rate > 0 else 0
     for _ in range(n_cross):
