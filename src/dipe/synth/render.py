@@ -20,6 +20,9 @@ NEAR = 0.05
 FAR = 400.0
 LIGHT = np.array([0.45, -0.8, 0.4]) / np.linalg.norm([0.45, -0.8, 0.4])  # towards the sun (world, y down)
 AMBIENT, DIFFUSE = 0.5, 0.5
+# Texture detail is faded by FOOTPRINT x the pixel's size on the surface (a pixel-wide filter, applied
+# analytically, since flat pixels are shaded with one ray)
+FOOTPRINT = 2.0
 
 # Ray ids for surfaces that are not primitives
 SKY_ID, ROAD_ID, PAVE_ID, KERB_ID, VERGE_ID = -1, -2, -3, -4, -5
@@ -366,7 +369,7 @@ def _shade_prims(prims: S.Primitives, pid, t, dx, dy, dz, c_rel, fx: float) -> n
         nzw[round_] = rel_z[round_] / r
     inv_len = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
     cos_inc = np.abs(nxw * dx + nyw * dy + nzw * dz) * inv_len
-    fp = t / (inv_len * f32(fx) * np.maximum(cos_inc, f32(0.2)))
+    fp = t * f32(FOOTPRINT) / (inv_len * f32(fx) * np.maximum(cos_inc, f32(0.2)))
     light = _light(nxw, nyw, nzw)
     h = half[:, 1] - ly  # height above the primitive's bottom
     u_face = np.where(face == 0, lz, lx)  # along the face
@@ -431,39 +434,8 @@ def _shade_prims(prims: S.Primitives, pid, t, dx, dy, dz, c_rel, fx: float) -> n
     return result
 
 
-def render_frame(
-    scene: S.Scene, frame: int, K: np.ndarray, width: int, height: int, samples: int, rays: dict | None = None
-) -> RenderedFrame:
-    """Colour (``samples^2`` per pixel), and depth and labels at pixel centres, of one frame.
-
-    ``rays`` caches the camera-frame ray grids between frames of the same size.
-    """
-    if rays is None:
-        rays = {}
-    key_c, key_d = ("c", width, height, samples), ("d", width, height)
-    if key_c not in rays:
-        rays[key_c] = camera_rays(K, width, height, samples)
-        rays[key_d] = camera_rays(K, width, height, 1)
-    prims_all = scene.primitives_at(frame)
-    R = scene.camera.rotations[frame]
-    o = scene.camera.centres[frame]
-    keep = _cull(prims_all, prims_all.centre - o[None], R, float(K[0, 0]))
-    prims = prims_all.select(keep)
-
-    # depth and labels: one ray per pixel centre
-    rx, ry = rays[key_d]
-    hits, _, _ = trace(scene, frame, prims, K, rx, ry, 1)
-    depth = np.where(np.isfinite(hits.depth), hits.depth, 0.0).astype(np.float32)
-    labels = np.zeros(hits.pid.shape, np.uint8)
-    is_prim = hits.pid >= 0
-    labels[is_prim] = prims.label[hits.pid[is_prim]]
-
-    # colour: samples x samples rays per pixel
-    rx, ry = rays[key_c]
-    hits, (dx, dy, dz), c_rel = trace(scene, frame, prims, K, rx, ry, samples)
-    pid = hits.pid.reshape(-1)
-    t = hits.depth.reshape(-1)
-    dx, dy, dz = dx.reshape(-1), dy.reshape(-1), dz.reshape(-1)
+def _shade(scene: S.Scene, prims: S.Primitives, o, c_rel, fx: float, pid, t, dx, dy, dz) -> np.ndarray:
+    """Colour ``[N, 3]`` of rays ``(dx, dy, dz) [N]`` that hit ``pid [N]`` at depth ``t [N]``."""
     colour = np.empty((len(pid), 3), np.float32)
     sky = pid == SKY_ID
     if sky.any():
@@ -476,11 +448,62 @@ def render_frame(
         lat = (xw - scene.road.centre(zw)).astype(np.float32)
         dist2 = dx[ground] ** 2 + dy[ground] ** 2 + dz[ground] ** 2
         cos_inc = np.where(pid[ground] == KERB_ID, np.abs(dx[ground]), np.abs(dy[ground])) / np.sqrt(dist2)
-        fp = (tg * np.sqrt(dist2) / K[0, 0] / np.maximum(cos_inc, 0.05)).astype(np.float32)
+        fp = (tg * np.sqrt(dist2) * FOOTPRINT / fx / np.maximum(cos_inc, 0.05)).astype(np.float32)
         colour[ground] = _shade_ground(pid[ground], lat, zw, fp)
     obj = pid >= 0
     if obj.any():
-        colour[obj] = _shade_prims(prims, pid[obj], t[obj], dx[obj], dy[obj], dz[obj], c_rel, float(K[0, 0]))
-    colour = colour.reshape(height, samples, width, samples, 3).mean(axis=(1, 3))
-    image = np.clip(np.rint(colour * 255.0), 0, 255).astype(np.uint8)
+        colour[obj] = _shade_prims(prims, pid[obj], t[obj], dx[obj], dy[obj], dz[obj], c_rel, fx)
+    return colour
+
+
+def render_frame(
+    scene: S.Scene, frame: int, K: np.ndarray, width: int, height: int, samples: int, rays: dict | None = None
+) -> RenderedFrame:
+    """Colour (anti-aliased with ``samples^2`` rays per pixel), and depth and labels at pixel centres.
+
+    Textures are filtered analytically by the pixel footprint, so supersampling only matters where a
+    pixel covers more than one surface: the ``samples^2`` rays are traced everywhere, but shaded only
+    in pixels whose samples do not all hit the surface of the centre ray; the others take the centre
+    ray's colour. ``rays`` caches the camera-frame ray grids between frames of the same size.
+    """
+    if rays is None:
+        rays = {}
+    key_c, key_d = ("c", width, height, samples), ("d", width, height)
+    if key_c not in rays:
+        rays[key_c] = camera_rays(K, width, height, samples)
+        rays[key_d] = camera_rays(K, width, height, 1)
+    prims_all = scene.primitives_at(frame)
+    R = scene.camera.rotations[frame]
+    o = scene.camera.centres[frame]
+    fx = float(K[0, 0])
+    keep = _cull(prims_all, prims_all.centre - o[None], R, fx)
+    prims = prims_all.select(keep)
+
+    # depth, labels and the colour of flat pixels: one ray per pixel centre
+    rx, ry = rays[key_d]
+    hits, (dx, dy, dz), c_rel = trace(scene, frame, prims, K, rx, ry, 1)
+    depth = np.where(np.isfinite(hits.depth), hits.depth, 0.0).astype(np.float32)
+    labels = np.zeros(hits.pid.shape, np.uint8)
+    is_prim = hits.pid >= 0
+    labels[is_prim] = prims.label[hits.pid[is_prim]]
+    centre_pid = hits.pid.reshape(-1)
+    colour = _shade(
+        scene, prims, o, c_rel, fx, centre_pid, hits.depth.reshape(-1), dx.reshape(-1), dy.reshape(-1), dz.reshape(-1)
+    )
+    if samples > 1:
+        rx, ry = rays[key_c]
+        sub, (dx, dy, dz), _ = trace(scene, frame, prims, K, rx, ry, samples)
+
+        def per_pixel(a: np.ndarray) -> np.ndarray:  # [H*s, W*s] -> [H*W, s*s]
+            return a.reshape(height, samples, width, samples).transpose(0, 2, 1, 3).reshape(height * width, -1)
+
+        sub_pid = per_pixel(sub.pid)
+        edge = np.nonzero((sub_pid != centre_pid[:, None]).any(1))[0]
+        if len(edge):
+            pick = lambda a: per_pixel(a)[edge].reshape(-1)  # noqa: E731
+            edge_colour = _shade(
+                scene, prims, o, c_rel, fx, pick(sub.pid), pick(sub.depth), pick(dx), pick(dy), pick(dz)
+            )
+            colour[edge] = edge_colour.reshape(len(edge), samples * samples, 3).mean(1)
+    image = np.clip(np.rint(colour.reshape(height, width, 3) * 255.0), 0, 255).astype(np.uint8)
     return RenderedFrame(image, depth, labels)
