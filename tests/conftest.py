@@ -7,7 +7,12 @@ import os
 from pathlib import Path
 
 import pytest
-import torch
+
+# Threads that wait for work sleep instead of spinning: with the 2 cores shared by several test
+# processes, spinning OpenMP threads made each training step 10-20x slower. Read when torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("DIPE_SHARED_DATA", ROOT.parent / "shared" / "data"))
