@@ -73,12 +73,13 @@ class ExportResult:
 
 def _parts(source: Any, pose_source: Any | None, pose: bool) -> tuple[Any, Any | None]:
     """A checkpoint path or estimators -> ``(DepthEstimator, PoseEstimator | None)`` on the CPU."""
-    from dipe.inference import DepthEstimator, PoseEstimator
+    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint
 
     if isinstance(source, (str, os.PathLike)):
-        depth = DepthEstimator.from_checkpoint(source, device="cpu")
+        config, depth_net, pose_net = load_checkpoint(source)  # read once for both networks
+        depth = DepthEstimator(depth_net, config, device="cpu")
         if pose and pose_source is None:
-            pose_source = PoseEstimator.from_checkpoint(source, device="cpu")
+            pose_source = PoseEstimator(pose_net, config, device="cpu")
     else:
         depth = source
     if pose and pose_source is None:
