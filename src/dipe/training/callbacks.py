@@ -7,14 +7,17 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities import rank_zero_only
 from torch import Tensor
@@ -25,6 +28,7 @@ from dipe.training.step import compute_losses
 
 __all__ = [
     "AtomicCheckpointIO",
+    "AtomicModelCheckpoint",
     "EpochSummary",
     "ErrorHistograms",
     "FinalCheckpoint",
@@ -35,12 +39,13 @@ __all__ = [
 ]
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def _atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """``write(file)`` into a temporary file beside ``path``, flush to disk, then rename over ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -49,16 +54,59 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    _atomic_write(path, lambda f: f.write(data))
+
+
 class AtomicCheckpointIO(TorchCheckpointIO):
     """``torch.save`` into a temporary file beside the target, then rename: a killed run never leaves a
-    truncated checkpoint, and the previous one stays valid until the new one is complete."""
+    truncated checkpoint, and the previous one stays valid until the new one is complete.
+
+    Saved straight into the file (no in-memory copy): a checkpoint is ~320 MB with Adam's moments.
+    """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any = None) -> None:
-        import io
+        _atomic_write(Path(path), lambda f: torch.save(checkpoint, f))
 
-        buffer = io.BytesIO()
-        torch.save(checkpoint, buffer)
-        _atomic_write_bytes(Path(path), buffer.getvalue())
+
+class AtomicModelCheckpoint(ModelCheckpoint):
+    """Lightning's ``ModelCheckpoint`` with one ``last.ckpt`` that always names a complete checkpoint.
+
+    - Lightning removes the old link and then creates the new one, so a run killed in between had no
+      ``last.ckpt``; here the new link is made under a temporary name and renamed over the old one.
+    - No version counter: Lightning would otherwise write ``last-v1.ckpt`` when a second checkpoint
+      callback (or a resumed run) finds ``last.ckpt`` already there, leaving ``last.ckpt`` stale.
+    - A step that another checkpoint callback already saved (the last step of an epoch) is not
+      written again: one ~320 MB file per step is enough.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("enable_version_counter", False)
+        super().__init__(*args, **kwargs)
+
+    def _should_skip_saving_checkpoint(self, trainer: L.Trainer) -> bool:
+        if super()._should_skip_saving_checkpoint(trainer):
+            return True
+        return any(
+            cb is not self and getattr(cb, "_last_global_step_saved", None) == trainer.global_step
+            for cb in trainer.checkpoint_callbacks
+        )
+
+    @staticmethod
+    def _link_checkpoint(trainer: L.Trainer, filepath: str, linkpath: str) -> None:
+        if trainer.is_global_zero and os.path.abspath(filepath) != os.path.abspath(linkpath):
+            if os.path.isdir(linkpath) and not os.path.islink(linkpath):
+                raise IsADirectoryError(f"cannot link the last checkpoint: {linkpath} is a folder")
+            folder = os.path.dirname(linkpath)
+            tmp = os.path.join(folder, f".{os.path.basename(linkpath)}.{os.getpid()}.link")
+            if os.path.lexists(tmp):
+                os.remove(tmp)
+            try:
+                os.symlink(os.path.relpath(filepath, folder), tmp)
+            except OSError:  # no symbolic links here (Windows without the right): a complete copy
+                shutil.copyfile(filepath, tmp)
+            os.replace(tmp, linkpath)
+        trainer.strategy.barrier()
 
 
 def tensorboard_writer(trainer: L.Trainer) -> Any | None:

@@ -67,11 +67,12 @@ def train(
     Every check that can fail (paths, splits, sizes, precision, resume file) happens before the first step.
     """
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+    from lightning.pytorch.callbacks import TQDMProgressBar
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from dipe.training.callbacks import (
         AtomicCheckpointIO,
+        AtomicModelCheckpoint,
         EpochSummary,
         ErrorHistograms,
         FinalCheckpoint,
@@ -104,7 +105,7 @@ def train(
 
     name_pattern = "epoch={epoch:02d}-step={step:06d}"
     callbacks: list[Any] = [
-        ModelCheckpoint(
+        AtomicModelCheckpoint(
             dirpath=ckpt_dir,
             filename=name_pattern,
             save_top_k=-1,
@@ -116,7 +117,7 @@ def train(
     ]
     if t.checkpoint_every_n_steps:
         callbacks.append(
-            ModelCheckpoint(
+            AtomicModelCheckpoint(
                 dirpath=ckpt_dir,
                 filename=name_pattern,
                 save_top_k=-1,
@@ -198,9 +199,15 @@ def train(
         )
         if ckpt_path is not None:
             printer(f"  resuming from {ckpt_path}")
+            for stale in _stale_temporaries(ckpt_dir):  # what a killed run was writing: never complete
+                stale.unlink(missing_ok=True)
+                printer(f"  removed the unfinished {stale.name} of the interrupted run")
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*does not have many workers.*")
         warnings.filterwarnings("ignore", message=".*`isinstance\\(treespec, LeafSpec\\)`.*")
+        # A mid-epoch resume is exact: EpochSampler skips the batches this epoch already trained on.
+        warnings.filterwarnings("ignore", message=".*resuming from a checkpoint that ended before the epoch ended.*")
+        warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
         trainer.fit(module, datamodule=DiPEDataModule(config, datasets), ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     return TrainResult(
@@ -209,6 +216,15 @@ def train(
         global_step=trainer.global_step,
         epoch=trainer.current_epoch,
         metrics=metrics,
+    )
+
+
+def _stale_temporaries(ckpt_dir: Path) -> list[Path]:
+    """Temporary checkpoint files and links (``.NAME.ckpt.*.tmp``, ``.last.ckpt.*.link``) left by a kill."""
+    if not ckpt_dir.is_dir():
+        return []
+    return sorted(
+        p for p in ckpt_dir.iterdir() if p.name.startswith(".") and p.name.endswith((".ckpt.tmp", ".tmp", ".link"))
     )
 
 
