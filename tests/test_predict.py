@@ -351,3 +351,37 @@ def test_camera_height_median_over_a_video(tmp_path):
     assert report.videos[0].scale == pytest.approx(1.65 / 1.2, rel=0.01)
     assert all(f.scale == report.videos[0].scale for f in report.frames)
     _no_leftovers(tmp_path / "out")
+
+
+def test_camera_height_on_synthetic_frames_with_their_calibration(tmp_path):
+    """dipe.synth frames, a stand-in model that returns the ground truth divided by 7, and the sequence's
+    own calib.txt (integer-centre KITTI format, read back through --calib's path): metric again."""
+    synth = pytest.importorskip("dipe.synth")
+    from dipe.data.calib import write_calib
+    from dipe.geometry import intrinsics_to_integer_centres
+    from dipe.predict import K_norm_from_calib
+
+    config = synth.SynthConfig.preset("tiny")
+    K = synth.intrinsics(config)
+    write_calib(tmp_path / "calib.txt", intrinsics_to_integer_centres(torch.from_numpy(K)).numpy())
+    K_norm = K_norm_from_calib(tmp_path / "calib.txt", config.width, config.height)
+    np.testing.assert_allclose(K_norm, K / np.array([[config.width], [config.height], [1]]), atol=1e-12)
+
+    frame = next(synth.render_sequence(config, "test", 0, frames=range(1)))
+    depth = frame.depth[None]  # [1, H, W] metres, 0 = sky
+
+    class GroundTruthModel:
+        height, width = config.height, config.width
+
+        def predict_batch(self, images: torch.Tensor) -> torch.Tensor:
+            sky = depth == 0  # no return: give it a far depth, as a network would
+            return torch.from_numpy(np.where(sky, 80.0, depth) / 7.0).float()[:, None].repeat(len(images), 1, 1, 1)
+
+    Image.fromarray(frame.image).save(tmp_path / "000000.png")
+    report = predict_inputs(GroundTruthModel(), [tmp_path / "000000.png"], tmp_path / "out",
+                            camera_height=config.camera_height, K_norm=K_norm, progress=False)
+    assert report.ok
+    assert report.frames[0].scale == pytest.approx(7.0, rel=0.01)
+    metric = np.load(tmp_path / "out" / "000000_depth.npy")
+    road = (depth[0] > 0) & (depth[0] < 30)
+    assert float(np.median(np.abs(metric[road] / depth[0][road] - 1))) < 0.01
