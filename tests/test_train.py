@@ -1,24 +1,53 @@
 """Training end to end on a tiny generated dataset (CPU): the step, the schedule, the sampler,
-checkpoints that inference can load alone, and errors before work starts."""
+validation metrics, checkpoints that inference can load alone, and errors before work starts.
+
+One short run (module fixture ``trained``) is shared by the tests that read its outputs: each run costs
+start-up, validation figures and ~320 MB checkpoints, so the suite trains as little as it can.
+"""
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import torch
 from test_train_fixtures import make_tiny_dataset, tiny_overrides
 
-from dipe.config import load_config
+from dipe.config import RunConfig, load_config
 from dipe.data.sample import collate
-from dipe.training import compute_losses, train
+from dipe.geometry import depth_to_disp
+from dipe.training import TrainResult, compute_losses, train
 from dipe.training.data import EpochSampler, build_datasets
-from dipe.training.module import DiPEModule, NonFiniteLossError
+from dipe.training.module import DiPEModule, NonFiniteLossError, validation_depth_metrics
 
 
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory):
-    return make_tiny_dataset(tmp_path_factory.mktemp("tiny"), {"train": 10, "val": 4})
+    # 8 training frames -> 6 samples (3 steps of 2); 4 validation frames -> 2 samples
+    return make_tiny_dataset(tmp_path_factory.mktemp("tiny"), {"train": 8, "val": 4})
+
+
+@dataclass
+class TrainedRun:
+    config: RunConfig
+    result: TrainResult
+    lines: list[str]
+
+    @property
+    def run(self) -> Path:
+        return self.result.run_dir
+
+
+@pytest.fixture(scope="module")
+def trained(data_root, tmp_path_factory) -> TrainedRun:
+    """2 epochs of 3 steps in bf16, validated after each, a step checkpoint every 3 steps."""
+    extra = {"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed", "trainer.checkpoint_every_n_steps": 3}
+    cfg = load_config(None, tiny_overrides(data_root, tmp_path_factory.mktemp("trained") / "run", **extra))
+    lines: list[str] = []
+    result = train(cfg, printer=lines.append)
+    return TrainedRun(cfg, result, lines)
 
 
 def test_schedule_is_15_epochs_at_lr_3_at_lr_over_5_2_at_lr_over_25():
@@ -52,53 +81,93 @@ def test_overfitting_one_batch_drives_its_loss_down(data_root):
     torch.manual_seed(0)
     cfg = load_config(None, tiny_overrides(data_root, data_root / "unused"))
     module = DiPEModule(cfg)
-    batch = collate([build_datasets(cfg, with_val=False).train[i] for i in (1, 5)])
+    batch = collate([build_datasets(cfg, with_val=False).train[i] for i in (1, 4)])
     opt = torch.optim.Adam(module.parameters(), lr=5e-4)
     losses = []
-    for _ in range(25):
+    for _ in range(10):
         out = compute_losses(batch, module.depth_net, module.pose_net, cfg.objective)
         opt.zero_grad()
         out.loss.backward()
         opt.step()
         losses.append(float(out.loss.detach()))
-    assert losses[-1] < 0.6 * losses[0], losses
+    # measured: ~0.11 -> ~0.01 by step 10 (seeds 0-3); single steps are noisy, so average the last three
+    assert sum(losses[-3:]) / 3 < 0.3 * losses[0], losses
 
 
-def test_train_end_to_end_checkpoint_and_inference(data_root, tmp_path):
-    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint
+def test_validation_depth_metrics_by_hand():
+    min_depth, max_depth = 0.1, 100.0
+    gt = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]]).view(3, 1, 1, 4)
+    pred = torch.tensor([[2.0, 4.0, 6.0, 8.0], [1.0, 1.0, 1.0, 2.0], [1.0, 1.0, 1.0, 1.0]]).view(3, 1, 1, 4)
+    disp = depth_to_disp(pred, min_depth, max_depth)
+    rows = validation_depth_metrics(gt, disp, min_depth, max_depth, eval_max_depth=80.0)
+    assert len(rows) == 2  # the image without ground truth is left out
+    exact, off = rows
+    # image 1: twice the truth, median scaling (2.5 / 5) makes it exact
+    assert exact["abs_rel"] == pytest.approx(0, abs=1e-5) and exact["a1"] == 1.0
+    # image 2: median scale 1; one pixel of four is 2 m for 1 m: |g-p|/g = 1 there
+    assert off["abs_rel"] == pytest.approx(0.25, rel=1e-4) and off["sq_rel"] == pytest.approx(0.25, rel=1e-4)
+    assert off["rmse"] == pytest.approx(0.5, rel=1e-4) and off["a1"] == 0.75 and off["a3"] == 0.75
+    # ground truth beyond eval_max_depth does not count: of 30, 60, 90, 120 m only 30 and 60 are scored
+    far = validation_depth_metrics(gt[:1] * 30, disp[:1], min_depth, max_depth, eval_max_depth=80.0)
+    assert far[0]["abs_rel"] == pytest.approx(0, abs=1e-5)
+    # a scaled prediction beyond eval_max_depth is clamped: median scale 50 turns 3 m into 150 -> 80 m
+    gt2 = torch.tensor([50.0, 50.0, 50.0, 79.0]).view(1, 1, 1, 4)
+    disp2 = depth_to_disp(torch.tensor([1.0, 1.0, 1.0, 3.0]).view(1, 1, 1, 4), min_depth, max_depth)
+    clamped = validation_depth_metrics(gt2, disp2, min_depth, max_depth, eval_max_depth=80.0)
+    assert clamped[0]["abs_rel"] == pytest.approx((1 / 79) / 4, rel=1e-3)
 
-    cfg = load_config(
-        None,
-        tiny_overrides(data_root, tmp_path / "run", **{"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed"}),
-    )
-    lines: list[str] = []
-    result = train(cfg, printer=lines.append)
-    assert result.global_step == 8 and result.epoch == 2  # 8 training samples / batch 2, 2 epochs
+
+def test_run_reports_its_setup_and_one_line_per_epoch(trained):
+    assert trained.result.global_step == 6 and trained.result.epoch == 2  # 6 samples / batch 2, 2 epochs
+    lines = trained.lines
     assert any("precision bf16-mixed" in s for s in lines) and any("ImageNet weights: not loaded" in s for s in lines)
-    assert sum(s.startswith("epoch ") for s in lines) == 2
-    run = tmp_path / "run"
-    assert load_config(run / "config.yaml") == cfg  # the saved config reloads to the same run
+    assert any("6 training samples" in s and "2 validation samples" in s for s in lines)
+    assert any("batch: 2 per process, 2 in all" in s for s in lines)
+    epochs = [s for s in lines if s.startswith("epoch ")]
+    assert len(epochs) == 2 and "epoch 2/2" in epochs[1] and "val_abs_rel" in epochs[1]
+
+
+def test_saved_config_reloads_to_the_same_run(trained):
+    assert load_config(trained.run / "config.yaml") == trained.config
+
+
+def test_run_writes_metrics_histograms_and_one_checkpoint_per_saved_step(trained):
+    run = trained.run
     assert (run / "figures" / "error_histograms.png").stat().st_size > 1000
     hist = json.loads((run / "figures" / "error_histograms.json").read_text())
-    assert [h["step"] for h in hist["history"]] == [0, 4, 8]
+    assert [h["step"] for h in hist["history"]] == [0, 3, 6]  # before training, after each validation
+    assert all(sum(h["kept"]) <= sum(h["counts"]) for h in hist["history"])
     rows = [json.loads(s) for s in (run / "metrics.jsonl").read_text().splitlines()]
-    assert {"loss", "photometric/scale3", "mask_outlier/scale0", "mask_final/scale0"} <= set(rows[0])
-    assert any("val/abs_rel" in r for r in rows)
+    assert [r["step"] for r in rows if "loss" in r] == [1, 2, 3, 4, 5, 6]
+    assert {"loss", "photometric/scale3", "mask_outlier/scale0", "mask_final/scale0", "lr"} <= set(rows[0])
+    val = [r for r in rows if "val/abs_rel" in r]
+    assert [r["step"] for r in val] == [3, 6]
+    for r in val:  # the plane is at a known depth: median scaling leaves the errors small but real
+        assert 0 <= r["val/abs_rel"] < 1 and 0 <= r["val/a1"] <= 1 and r["val/rmse"] >= 0
+    # Both checkpoint callbacks fire at step 3 and 6: one file each, and a single last.ckpt (no last-v1)
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
-        "epoch=00-step=000004.ckpt",
-        "epoch=01-step=000008.ckpt",
+        "epoch=00-step=000003.ckpt",
+        "epoch=01-step=000006.ckpt",
         "last.ckpt",
     ]
-    ckpt = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
-    assert ckpt["global_step"] == 8 and ckpt["dipe_config"]["data"]["width"] == 64
+    assert (run / "checkpoints" / "last.ckpt").resolve().name == "epoch=01-step=000006.ckpt"
+    assert (run / "tb").is_dir()
+
+
+def test_checkpoint_alone_is_enough_for_inference(trained, tmp_path):
+    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint
+
+    path = trained.result.last_checkpoint
+    ckpt = torch.load(path, weights_only=False)
+    assert ckpt["global_step"] == 6 and ckpt["dipe_config"]["data"]["width"] == 64
     assert ckpt["optimizer_states"] and ckpt["lr_schedulers"]
 
-    config, depth_net, pose_net = load_checkpoint(run / "checkpoints" / "last.ckpt")
-    assert config == cfg
-    est = DepthEstimator.from_checkpoint(run / "checkpoints" / "last.ckpt", device="cpu")
+    config, depth_net, pose_net = load_checkpoint(path)
+    assert config == trained.config
+    est = DepthEstimator.from_checkpoint(path, device="cpu")
     depth = est.predict_batch(torch.rand(2, 3, 50, 70))
     assert depth.shape == (2, 1, 50, 70) and bool((depth > 0).all())
-    pose = PoseEstimator.from_checkpoint(run / "checkpoints" / "last.ckpt", device="cpu")
+    pose = PoseEstimator.from_checkpoint(path, device="cpu")
     assert (pose.pose_mode, pose.num_frames) == ("pairs", 3)
     T = pose.predict(torch.rand(1, 3, 3, 64, 64), (0, -1, 1))
     assert T.shape == (1, 2, 4, 4)
@@ -139,7 +208,11 @@ def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(data_ro
     monkeypatch.setattr(module_mod, "compute_losses", poisoned)
     cfg = load_config(
         None,
-        tiny_overrides(data_root, tmp_path / "run", **{"trainer.checkpoint_every_n_steps": 2, "data.val_split": ""}),
+        tiny_overrides(
+            data_root,
+            tmp_path / "run",
+            **{"trainer.checkpoint_every_n_steps": 2, "data.val_split": "", "log.tensorboard": False},
+        ),
     )
     with pytest.raises(NonFiniteLossError, match=r"at step 2 .*last finite values: \{'loss': "):
         train(cfg, printer=lambda s: None)

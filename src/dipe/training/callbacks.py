@@ -84,13 +84,20 @@ class AtomicModelCheckpoint(ModelCheckpoint):
         kwargs.setdefault("enable_version_counter", False)
         super().__init__(*args, **kwargs)
 
-    def _should_skip_saving_checkpoint(self, trainer: L.Trainer) -> bool:
-        if super()._should_skip_saving_checkpoint(trainer):
-            return True
+    def _saved_by_another(self, trainer: L.Trainer) -> bool:
         return any(
             cb is not self and getattr(cb, "_last_global_step_saved", None) == trainer.global_step
             for cb in trainer.checkpoint_callbacks
         )
+
+    def _should_skip_saving_checkpoint(self, trainer: L.Trainer) -> bool:
+        return super()._should_skip_saving_checkpoint(trainer) or self._saved_by_another(trainer)
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # Lightning writes a full last.ckpt here for a callback that never saved (this one, when the
+        # other saved each of its steps), replacing the link with a copy of the same step.
+        if not self._saved_by_another(trainer):
+            super().on_train_end(trainer, pl_module)
 
     @staticmethod
     def _link_checkpoint(trainer: L.Trainer, filepath: str, linkpath: str) -> None:

@@ -17,6 +17,7 @@ from torch import Tensor
 from dipe import __version__
 from dipe.config import RunConfig, config_from_dict, config_to_dict
 from dipe.data.sample import Batch
+from dipe.evaluation.metrics import DEPTH_METRICS
 from dipe.geometry import disp_to_depth
 from dipe.objective import dipe_objective
 from dipe.training.step import StepOutput, compute_losses
@@ -25,8 +26,8 @@ __all__ = [
     "DiPEModule",
     "NonFiniteLossError",
     "build_networks",
-    "median_scaled_depth_metrics",
     "step_scalars",
+    "validation_depth_metrics",
 ]
 
 
@@ -66,35 +67,29 @@ def step_scalars(out: StepOutput) -> dict[str, Tensor]:
     return scalars
 
 
-def median_scaled_depth_metrics(
+def validation_depth_metrics(
     gt: Tensor, disp: Tensor, min_depth: float, max_depth: float, eval_max_depth: float = 80.0
-) -> dict[str, Tensor]:
-    """Per-image depth metrics with median scaling: ``gt [B, 1, H', W']`` (0 = none), ``disp [B, 1, H, W]``.
+) -> list[dict[str, float]]:
+    """Depth metrics of each validation image that has ground truth, by the evaluation's own protocol.
 
-    The prediction is resized to the ground truth's size, scaled by ``median(gt)/median(pred)`` per image,
-    clamped to ``[1e-3, eval_max_depth]``; only ``1e-3 < gt < eval_max_depth`` counts. Returns ``[B]``
-    tensors (NaN for an image without valid ground truth).
+    ``gt [B, 1, H', W']`` (0 = none), ``disp [B, 1, H, W]`` the network's sigmoid output. As in
+    ``dipe evaluate depth`` (:func:`dipe.evaluation.depth.evaluate_image`, without a crop): disparity
+    resized to the ground truth's size, ``1e-3 < gt < eval_max_depth`` counts, per-image median
+    scaling, clamp. One numpy pass per image: a few ms at KITTI's size, only at validation.
     """
-    _, depth = disp_to_depth(disp.float(), min_depth, max_depth)
-    depth = F.interpolate(depth, size=gt.shape[-2:], mode="bilinear", align_corners=False)
-    names = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
-    rows: dict[str, list[Tensor]] = {n: [] for n in names}
-    for g, p in zip(gt.float(), depth, strict=False):
-        valid = (g > 1e-3) & (g < eval_max_depth)
-        if not bool(valid.any()):
-            for n in names:
-                rows[n].append(torch.tensor(float("nan")))
-            continue
-        g, p = g[valid], p[valid]
-        p = (p * (g.median() / p.median())).clamp(1e-3, eval_max_depth)
-        ratio = torch.maximum(g / p, p / g)
-        rows["abs_rel"].append(((g - p).abs() / g).mean())
-        rows["sq_rel"].append(((g - p) ** 2 / g).mean())
-        rows["rmse"].append(((g - p) ** 2).mean().sqrt())
-        rows["rmse_log"].append(((g.log() - p.log()) ** 2).mean().sqrt())
-        for n, k in (("a1", 1), ("a2", 2), ("a3", 3)):
-            rows[n].append((ratio < 1.25**k).float().mean())
-    return {n: torch.stack(v) for n, v in rows.items()}
+    from dipe.evaluation.depth import DepthOptions, evaluate_image
+
+    scaled_disp, _ = disp_to_depth(disp.detach().float(), min_depth, max_depth)
+    scaled_disp = F.interpolate(scaled_disp, size=gt.shape[-2:], mode="bilinear", align_corners=False)
+    preds = (1.0 / scaled_disp.clamp_min(1e-6))[:, 0].double().cpu().numpy()
+    gts = gt[:, 0].double().cpu().numpy()
+    options = DepthOptions(crop="none", min_depth=1e-3, max_depth=eval_max_depth)
+    rows = []
+    for g, p in zip(gts, preds, strict=True):
+        result = evaluate_image(g, p, options)
+        if result is not None:
+            rows.append(result.metrics)
+    return rows
 
 
 class DiPEModule(L.LightningModule):
@@ -157,19 +152,19 @@ class DiPEModule(L.LightningModule):
         self.log("val/photometric", out.objective.photometric[0], batch_size=n, sync_dist=True)
         if batch.depth is not None:
             o = self.config.objective
-            metrics = median_scaled_depth_metrics(
+            rows = validation_depth_metrics(
                 batch.depth, out.disps[0], o.min_depth, o.max_depth, self.config.data.eval_max_depth
             )
-            valid = torch.isfinite(metrics["abs_rel"])
-            if bool(valid.any()):
-                for name, values in metrics.items():
-                    self.log(
-                        f"val/{name}",
-                        values[valid].mean(),
-                        batch_size=int(valid.sum()),
-                        sync_dist=True,
-                        prog_bar=name == "abs_rel",
-                    )
+            for name in DEPTH_METRICS:
+                # Weighted by the images with ground truth: the epoch value is the mean over those images.
+                # Logged even when there are none (weight 0), so every process syncs the same keys.
+                self.log(
+                    f"val/{name}",
+                    sum(r[name] for r in rows) / max(len(rows), 1),
+                    batch_size=len(rows),
+                    sync_dist=True,
+                    prog_bar=name == "abs_rel",
+                )
 
     # -- optimiser and checkpoint -------------------------------------------------------------------
 
