@@ -136,8 +136,7 @@ class FinalCheckpoint(L.Callback):
         if trainer.interrupted:
             return
         saved = any(
-            getattr(cb, "_last_global_step_saved", None) == trainer.global_step
-            for cb in trainer.checkpoint_callbacks
+            getattr(cb, "_last_global_step_saved", None) == trainer.global_step for cb in trainer.checkpoint_callbacks
         )
         if not (saved and self.path.exists()):  # a checkpoint of this very step is already there
             trainer.save_checkpoint(self.path)
@@ -250,9 +249,7 @@ class ImageLogger(L.Callback):
         terms = out.objective.scales[0]
         writer.add_images("images/target", batch.frames[:k, batch.target_index].float().cpu(), step)
         for j, offset in enumerate(batch.source_offsets):
-            writer.add_images(
-                f"images/warped_{offset:+d}", terms.warped[:k, j].float().clamp(0, 1).cpu(), step
-            )
+            writer.add_images(f"images/warped_{offset:+d}", terms.warped[:k, j].float().clamp(0, 1).cpu(), step)
         writer.add_images("images/disparity", _colourise(out.disps[0][:k].detach()), step)
         for name, mask in terms.masks.items():
             for j, offset in enumerate(batch.source_offsets):

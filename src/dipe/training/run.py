@@ -89,9 +89,7 @@ def train(
     t = config.trainer
     accelerator = _accelerator(config)
     if t.precision == "16-mixed" and accelerator == "cpu":
-        raise ValueError(
-            "config key 'trainer.precision': '16-mixed' needs a GPU; use 'bf16-mixed' or '32' on CPU"
-        )
+        raise ValueError("config key 'trainer.precision': '16-mixed' needs a GPU; use 'bf16-mixed' or '32' on CPU")
 
     datasets = build_datasets(config)
     n_val = len(datasets.val) if datasets.val is not None else 0  # type: ignore[arg-type]
@@ -145,9 +143,7 @@ def train(
     if t.progress_bar:
         callbacks.append(TQDMProgressBar(refresh_rate=1))
     callbacks += list(extra_callbacks or [])
-    loggers = (
-        [TensorBoardLogger(save_dir=str(run_dir), name="tb", version="")] if config.log.tensorboard else False
-    )
+    loggers = [TensorBoardLogger(save_dir=str(run_dir), name="tb", version="")] if config.log.tensorboard else False
 
     deterministic: bool | str = False
     if t.deterministic:
@@ -193,10 +189,7 @@ def train(
             f"{config.data.num_workers} loader workers"
         )
         source = module.pretrained_source
-        printer(
-            "  ImageNet weights: "
-            + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch")
-        )
+        printer("  ImageNet weights: " + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch"))
         if ckpt_path is not None:
             printer(f"  resuming from {ckpt_path}")
             for stale in _stale_temporaries(ckpt_dir):  # what a killed run was writing: never complete
