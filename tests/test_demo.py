@@ -195,6 +195,6 @@ def test_reference_row_prior_is_a_real_baseline(demo_run):
     from dipe.demo import _row_prior
 
     prior = _row_prior(SynthDataset(demo_run.out / "data", "train", offsets=(0,)))
-    assert prior.shape == (64,)
+    assert prior.shape == (64,)  # the ground truth stays at the native 128x64
     assert np.all(np.isfinite(prior)) and np.all(prior > 0)
     assert prior[-1] < prior[len(prior) // 2]  # the road below the horizon is nearer at the bottom

@@ -219,15 +219,15 @@ def prepare_data(
 # Training
 # --------------------------------------------------------------------------------------------------
 
-# The demo's training, chosen by measurement on a 2-core Xeon (docs/results_demo.md): the demo preset's
-# own resolution, batch 8, a higher learning rate than the paper's (the encoder starts from scratch
+# The demo's training, chosen by measurement on a 2-core Xeon (docs/results_demo.md): half the demo
+# preset's resolution, batch 8, a higher learning rate than the paper's (the encoder starts from scratch
 # here and the budget is minutes), no learning-rate decay inside the budget, one checkpoint per epoch.
 DEMO_TRAINING: dict[str, Any] = {
     "data.batch_size": 8,
     "data.val_batch_size": 8,
     "data.num_workers": 1,
     "data.val_max_samples": 16,
-    "optim.lr": 2e-4,
+    "optim.lr": 5e-4,
     "optim.milestones": [10_000],
     "trainer.max_epochs": 10_000,
     "trainer.checkpoint_every_n_steps": 0,
@@ -235,6 +235,13 @@ DEMO_TRAINING: dict[str, Any] = {
     "log.images_every_n_steps": 0,
     "log.histogram_samples": 4,
 }
+
+
+def network_size(width: int, height: int) -> tuple[int, int]:
+    """The demo trains at half the dataset's resolution (demo preset 320x96 -> 160x64): a step costs about
+    a third, so the budget buys three times the updates, which matters more than detail in minutes of
+    training. Sizes are multiples of 32 (the encoder's stride) and at least 64 (the decoder's minimum)."""
+    return max(64, (width // 2) // 32 * 32), max(64, (height // 2) // 32 * 32)
 
 
 def demo_config(
@@ -249,12 +256,12 @@ def demo_config(
     name: str = "demo",
 ):
     """The :class:`RunConfig` of the demo's training: DiPE's objective with the paper's defaults, the
-    data at its native size (the network needs multiples of 32), the budget as ``trainer.max_time``."""
+    network at :func:`network_size`, the budget as ``trainer.max_time``."""
     from dipe.config import apply_overrides, config_from_dict
 
     meta = json.loads((Path(data_root) / "dataset.json").read_text())
     width, height = int(meta["width"]), int(meta["height"])
-    width, height = max(64, width // 32 * 32), max(64, height // 32 * 32)
+    width, height = network_size(width, height)
     tree: dict[str, Any] = {
         "name": name,
         "out": str(run_dir),
