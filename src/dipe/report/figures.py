@@ -156,7 +156,7 @@ def error_histograms(histogram_json: str | Path, path: str | Path, max_curves: i
     plt = _plt()
     centres = 0.5 * (edges[1:] + edges[:-1])
     width = edges[1] - edges[0]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharex=True, sharey=True)
     colours = plt.cm.viridis(np.linspace(0, 0.9, len(keep)))
     for colour, k in zip(colours, keep, strict=True):
         row = history[k]
@@ -166,13 +166,15 @@ def error_histograms(histogram_json: str | Path, path: str | Path, max_curves: i
             counts = np.asarray(row.get(key, []), dtype=float)
             if counts.size != centres.size:
                 continue
-            ax.plot(centres, counts / max(counts.sum() * width, 1e-12), color=colour, label=label)
+            density = counts / max(counts.sum() * width, 1e-12)
+            ax.plot(centres, np.where(density > 0, density, np.nan), color=colour, label=label)
     axes[0].set_title("photometric error of all pixels (scale 0)", fontsize=10)
     axes[1].set_title("pixels kept by the final mask", fontsize=10)
     for ax in axes:
         ax.set_xlabel("photometric error")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("density")
+    axes[0].set_ylabel("density (log scale: the tail is where outliers live)")
+    axes[0].set_yscale("log")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     return save_figure(fig, path)
