@@ -48,9 +48,13 @@ def run_case(args: argparse.Namespace) -> dict:
 
     from dipe.data.sample import Batch
     from dipe.models import DepthNet, PoseNet
-    from dipe.objective import ObjectiveConfig
+    from dipe.objective import ObjectiveConfig, dipe_objective
     from dipe.training.step import compute_losses
 
+    if args.malloc == "fixed":
+        from dipe.training.allocator import fix_mmap_threshold
+
+        fix_mmap_threshold()
     torch.manual_seed(0)
     device = torch.device(args.device)
     width, height = (int(v) for v in args.size.split("x"))
@@ -65,6 +69,12 @@ def run_case(args: argparse.Namespace) -> dict:
     params = list(depth_net.parameters()) + list(pose_net.parameters())
     opt = torch.optim.Adam(params, lr=1e-4)
     cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier)
+    objective_fn = dipe_objective
+    if args.compile in ("objective", "all"):
+        objective_fn = torch.compile(dipe_objective, dynamic=False)
+    if args.compile == "all":
+        depth_net = torch.compile(depth_net, dynamic=False)
+        pose_net = torch.compile(pose_net, dynamic=False)
     g = torch.Generator().manual_seed(1)
     frames = torch.rand(B, 3, 3, height // 8, width // 8, generator=g)
     frames = torch.nn.functional.interpolate(frames.flatten(0, 1), size=(height, width), mode="bilinear").view(
@@ -76,7 +86,7 @@ def run_case(args: argparse.Namespace) -> dict:
 
     def step() -> float:
         with torch.autocast(device.type, dtype=autocast_dtype or torch.float32, enabled=autocast_dtype is not None):
-            out = compute_losses(batch, depth_net, pose_net, cfg)
+            out = compute_losses(batch, depth_net, pose_net, cfg, objective_fn)
         opt.zero_grad(set_to_none=True)
         out.loss.backward()
         opt.step()
@@ -103,6 +113,8 @@ def run_case(args: argparse.Namespace) -> dict:
         "outlier": not args.no_outlier,
         "precision": args.precision,
         "channels_last": args.channels_last,
+        "compile": args.compile,
+        "malloc": args.malloc,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -120,6 +132,13 @@ def main() -> int:
     p.add_argument("--outlier", default="on,off", help="on, off or both")
     p.add_argument("--precisions", default="32")
     p.add_argument("--channels-last", action="store_true")
+    p.add_argument("--compile", default="off", choices=["off", "objective", "all"], help="torch.compile")
+    p.add_argument(
+        "--malloc",
+        default="fixed",
+        choices=["fixed", "default"],
+        help="fixed: glibc mmap threshold fixed (dipe.training.allocator), as training does",
+    )
     p.add_argument("--device", default="cuda" if _cuda() else "cpu")
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--steps", type=int, default=5)
@@ -166,6 +185,7 @@ def main() -> int:
                         cmd.append("--no-outlier")
                     if args.channels_last:
                         cmd.append("--channels-last")
+                    cmd += ["--compile", args.compile, "--malloc", args.malloc]
                     out = subprocess.run(cmd, capture_output=True, text=True)
                     if out.returncode != 0:
                         print(out.stderr, file=sys.stderr)
@@ -197,7 +217,7 @@ def _cuda() -> bool:
         return False
 
 
-COLUMNS = ["size", "batch", "precision", "mode", "outlier", "s/step", "samples/s", "peak RSS GiB"]
+COLUMNS = ["size", "batch", "variant", "mode", "outlier", "s/step", "samples/s", "peak RSS GiB"]
 
 
 def _format_row(r: dict) -> str:

@@ -115,3 +115,26 @@ def test_bf16_autocast_loss_within_one_percent_of_fp32():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         bf16 = compute_losses(batch, depth_net, pose_net, cfg).loss.item()
     assert abs(bf16 - fp32) <= 0.01 * abs(fp32)
+
+
+def test_recomputing_the_errors_in_backward_changes_neither_loss_nor_gradients():
+    frames, K = _batch()
+    grads = []
+    for recompute in (False, True):
+        disps = [
+            (
+                torch.rand(2, 1, 64 >> r, 96 >> r, generator=torch.Generator().manual_seed(r)) * 0.3 + 0.02
+            ).requires_grad_()
+            for r in range(4)
+        ]
+        T = torch.eye(4).repeat(2, 2, 1, 1)
+        T[:, :, 0, 3] = torch.tensor([0.05, -0.05])
+        T.requires_grad_()
+        cfg = ObjectiveConfig(recompute_errors=recompute)
+        loss = dipe_objective(image_pyramid(frames, 4), OFFSETS, disps, T, K, cfg).loss
+        loss.backward()
+        grads.append((loss.detach(), [d.grad for d in disps], T.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=0, atol=0)
+    for a, b in zip(grads[0][1], grads[1][1], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(grads[0][2], grads[1][2], rtol=1e-6, atol=1e-9)

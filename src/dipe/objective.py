@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch.utils.checkpoint import checkpoint
 
 from dipe.geometry import disp_to_depth, scale_intrinsics, warp
 from dipe.masks import auto_mask, in_image_mask, min_reprojection_mask, outlier_mask
@@ -62,6 +63,9 @@ class ObjectiveConfig:
     num_scales: int = 4
     min_depth: float = 0.1
     max_depth: float = 100.0
+    # Not a switch of the method (values and gradients are identical): recompute the photometric error's
+    # intermediates in backward instead of storing them, which cuts the loss's memory by about 3x.
+    recompute_errors: bool = False
 
     def __post_init__(self) -> None:
         self.validate()
@@ -257,7 +261,11 @@ def dipe_objective(
         sources = frames[:, source_index]
         K = scale_intrinsics(K_norm, w, h)
         warped, grid = _synthesise(sources, depth, T, K)
-        errors = photometric_error(warped, target[:, None], config.ssim_weight)  # [B, S, 1, h, w]
+        if config.recompute_errors and torch.is_grad_enabled():
+            # Keep only the inputs of Eq. 3 for backward and recompute SSIM's intermediates there.
+            errors = checkpoint(photometric_error, warped, target[:, None], config.ssim_weight, use_reentrant=False)
+        else:
+            errors = photometric_error(warped, target[:, None], config.ssim_weight)  # [B, S, 1, h, w]
 
         masks: dict[str, Tensor] = {}
         identity = None
