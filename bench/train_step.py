@@ -68,7 +68,7 @@ def run_case(args: argparse.Namespace) -> dict:
             net.to(memory_format=torch.channels_last)
     params = list(depth_net.parameters()) + list(pose_net.parameters())
     opt = torch.optim.Adam(params, lr=1e-4)
-    cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier)
+    cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier, recompute_errors=args.recompute)
     objective_fn = dipe_objective
     if args.compile in ("objective", "all"):
         objective_fn = torch.compile(dipe_objective, dynamic=False)
@@ -115,6 +115,7 @@ def run_case(args: argparse.Namespace) -> dict:
         "channels_last": args.channels_last,
         "compile": args.compile,
         "malloc": args.malloc,
+        "recompute": args.recompute,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -132,6 +133,7 @@ def main() -> int:
     p.add_argument("--outlier", default="on,off", help="on, off or both")
     p.add_argument("--precisions", default="32")
     p.add_argument("--channels-last", action="store_true")
+    p.add_argument("--recompute", action="store_true", help="ObjectiveConfig.recompute_errors")
     p.add_argument("--compile", default="off", choices=["off", "objective", "all"], help="torch.compile")
     p.add_argument(
         "--malloc",
@@ -185,7 +187,9 @@ def main() -> int:
                         cmd.append("--no-outlier")
                     if args.channels_last:
                         cmd.append("--channels-last")
-                    cmd += ["--compile", args.compile, "--malloc", args.malloc]
+                    cmd += ["--compile", args.compile, "--malloc", args.malloc] + (
+                        ["--recompute"] if args.recompute else []
+                    )
                     out = subprocess.run(cmd, capture_output=True, text=True)
                     if out.returncode != 0:
                         print(out.stderr, file=sys.stderr)
