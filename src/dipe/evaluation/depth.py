@@ -165,7 +165,8 @@ class DepthReport:
         scaling = "median scaling" if o.median_scaling else "no median scaling"
         text = (
             f"Depth evaluation on {len(self.images)} images: {o.crop} crop, "
-            f"{o.min_depth:g}..{o.max_depth:g} m, {scaling}, fixed scale {o.fixed_scale:g}"
+            f"{o.min_depth:g}..{o.max_depth:g} m, {scaling}"
+            f"{f', fixed scale {o.fixed_scale:g}' if o.fixed_scale != 1 else ''}"
             f"{', flip post-processing' if o.post_process else ''}.\n\n"
         )
         return text + markdown_table(header, rows)
