@@ -1,6 +1,6 @@
-"""A run killed with SIGKILL after a checkpoint and resumed with ``--resume last`` continues the same
-run: same final step count, and (deterministic mode) the same losses and final weights as an
-uninterrupted run."""
+"""A run killed with SIGKILL after a checkpoint, or stopped mid-epoch by its time limit, and resumed with
+``--resume last`` continues the same run: same final step count, and (deterministic mode) the same
+losses and final weights as an uninterrupted run."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import lightning as L
 import pytest
 import torch
 from test_train_fixtures import make_tiny_dataset, tiny_overrides
@@ -39,16 +40,36 @@ def _losses(run) -> dict[int, float]:
     return out
 
 
-@pytest.mark.slow
-def test_sigkill_then_resume_last_matches_an_uninterrupted_run(tmp_path):
-    data = make_tiny_dataset(tmp_path / "data", {"train": 8})
-    # The reference writes only its epoch-end and final checkpoints; saving does not touch the training.
-    reference_cfg = load_config(
-        None, tiny_overrides(data, tmp_path / "a", **{**EXTRA, "trainer.checkpoint_every_n_steps": 0})
-    )
-    reference = train(reference_cfg, printer=lambda s: None)
-    assert reference.global_step == 5
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return make_tiny_dataset(tmp_path_factory.mktemp("resume") / "data", {"train": 8})
 
+
+@pytest.fixture(scope="module")
+def reference(data, tmp_path_factory):
+    """The uninterrupted run; it writes only its epoch-end and final checkpoints (saving does not touch
+    the training)."""
+    out = tmp_path_factory.mktemp("reference") / "a"
+    cfg = load_config(None, tiny_overrides(data, out, **{**EXTRA, "trainer.checkpoint_every_n_steps": 0}))
+    result = train(cfg, printer=lambda s: None)
+    assert result.global_step == 5
+    return result
+
+
+def _assert_same_run(run, reference) -> None:
+    final = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    expected = torch.load(reference.last_checkpoint, map_location="cpu", weights_only=False)
+    assert final["global_step"] == expected["global_step"] == 5 and final["epoch"] == expected["epoch"]
+    a, b = _losses(reference.run_dir), _losses(run)
+    assert sorted(b) == sorted(a) == [1, 2, 3, 4, 5]
+    for step in a:
+        assert b[step] == pytest.approx(a[step], abs=1e-6), (step, a, b)
+    for name, value in expected["state_dict"].items():
+        assert torch.allclose(final["state_dict"][name].float(), value.float(), atol=1e-6), name
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_last_matches_an_uninterrupted_run(data, reference, tmp_path):
     run = tmp_path / "b"
     args = [f"--{k}={v}" for k, v in tiny_overrides(data, run, **EXTRA).items()]
     # The same number of threads as this process: float sums must be split the same way to match exactly.
@@ -77,14 +98,32 @@ def test_sigkill_then_resume_last_matches_an_uninterrupted_run(tmp_path):
     from dipe.cli import main
 
     assert main(["train", *args, "--resume", "last"]) == 0
-    final = torch.load(last, map_location="cpu", weights_only=False)
-    expected = torch.load(reference.last_checkpoint, map_location="cpu", weights_only=False)
-    assert final["global_step"] == expected["global_step"] == 5 and final["epoch"] == expected["epoch"]
-    a, b = _losses(tmp_path / "a"), _losses(run)
-    assert sorted(b) == sorted(a) == [1, 2, 3, 4, 5]
-    for step in a:
-        assert b[step] == pytest.approx(a[step], abs=1e-6), (step, killed_at, a, b)
-    for name, value in expected["state_dict"].items():
-        assert torch.allclose(final["state_dict"][name].float(), value.float(), atol=1e-6), name
+    _assert_same_run(run, reference)
     # A kill mid-write leaves a temporary file; the resumed run removes it and leaves none of its own.
     assert not [p.name for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]
+
+
+class _StopAfter(L.Callback):
+    """Stops the loop after ``step`` as ``max_time`` does: mid-epoch, then Lightning's epoch-end hooks run."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step == self.step:
+            trainer.should_stop = True
+
+
+@pytest.mark.slow
+def test_a_run_stopped_mid_epoch_by_its_time_limit_resumes_exactly(data, reference, tmp_path):
+    # The checkpoint of such a stop is written by the epoch-end callback; Lightning then hands the
+    # sampler the next epoch's number, which used to reshuffle the rest of the run.
+    cfg = load_config(None, tiny_overrides(data, tmp_path / "b", **{**EXTRA, "trainer.checkpoint_every_n_steps": 0}))
+    stopped = train(cfg, printer=lambda s: None, extra_callbacks=[_StopAfter(2)])
+    assert stopped.global_step == 2
+    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == [
+        "epoch=00-step=000002.ckpt",
+        "last.ckpt",
+    ]
+    assert train(cfg, resume="last", printer=lambda s: None).global_step == 5
+    _assert_same_run(tmp_path / "b", reference)

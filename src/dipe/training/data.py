@@ -29,7 +29,8 @@ class EpochSampler(Sampler[DrawKey]):
     """Shuffled indices of one rank for the current epoch, as :class:`DrawKey` (index, epoch).
 
     Each rank gets ``steps_per_epoch * batch_size`` indices; ``skip_batches()`` (called when iteration
-    starts) says how many batches of this epoch were already trained on before a resume.
+    starts) says how many batches of this epoch were already trained on before a resume, and
+    ``current_epoch()``, when given, which epoch it is (instead of :meth:`set_epoch`).
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class EpochSampler(Sampler[DrawKey]):
         num_replicas: int = 1,
         rank: int = 0,
         skip_batches: Callable[[], int] | None = None,
+        current_epoch: Callable[[], int] | None = None,
     ) -> None:
         if not 0 <= rank < num_replicas:
             raise ValueError(f"rank {rank} outside 0..{num_replicas - 1}")
@@ -51,6 +53,7 @@ class EpochSampler(Sampler[DrawKey]):
         self.num_replicas = num_replicas
         self.rank = rank
         self.skip_batches = skip_batches
+        self.current_epoch = current_epoch
         self.epoch = 0
         if self.steps_per_epoch < 1:
             raise ValueError(
@@ -76,6 +79,8 @@ class EpochSampler(Sampler[DrawKey]):
         return order[self.rank : used : self.num_replicas]
 
     def __iter__(self) -> Iterator[DrawKey]:
+        if self.current_epoch is not None:
+            self.epoch = int(self.current_epoch())
         indices = self.epoch_indices(self.epoch)
         skip = 0
         if self.skip_batches is not None:
@@ -126,6 +131,12 @@ class DiPEDataModule(L.LightningDataModule):
     def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
         return batch.to(device, non_blocking=True) if isinstance(batch, Batch) else batch
 
+    def _current_epoch(self) -> int:
+        # Not the value Lightning passes to set_epoch: that counts epochs whose end was *processed*, one
+        # ahead of current_epoch after a checkpoint written at an epoch end that was not the epoch's
+        # last batch (a max_time or should_stop stop), which shuffled the resumed run differently.
+        return self.trainer.current_epoch if self.trainer is not None else 0
+
     def _skip_batches(self) -> int:
         trainer = self.trainer
         if trainer is None:
@@ -159,6 +170,7 @@ class DiPEDataModule(L.LightningDataModule):
             num_replicas=world,
             rank=rank,
             skip_batches=self._skip_batches,
+            current_epoch=self._current_epoch,
         )
         return DataLoader(dataset, sampler=self._sampler, drop_last=True, **self._loader_kwargs(d.batch_size))
 
