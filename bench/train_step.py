@@ -51,10 +51,10 @@ def run_case(args: argparse.Namespace) -> dict:
     from dipe.objective import ObjectiveConfig, dipe_objective
     from dipe.training.step import compute_losses
 
-    if args.malloc == "fixed":
+    if args.malloc.startswith("fixed"):
         from dipe.training.allocator import fix_mmap_threshold
 
-        fix_mmap_threshold()
+        fix_mmap_threshold(int(args.malloc.split(":")[1]) if ":" in args.malloc else 64 * 1024)
     torch.manual_seed(0)
     device = torch.device(args.device)
     width, height = (int(v) for v in args.size.split("x"))
@@ -137,9 +137,8 @@ def main() -> int:
     p.add_argument("--compile", default="off", choices=["off", "objective", "all"], help="torch.compile")
     p.add_argument(
         "--malloc",
-        default="fixed",
-        choices=["fixed", "default"],
-        help="fixed: glibc mmap threshold fixed (dipe.training.allocator), as training does",
+        default="default",
+        help="default, or fixed[:BYTES]: glibc's mmap threshold fixed (dipe.training.allocator)",
     )
     p.add_argument("--device", default="cuda" if _cuda() else "cpu")
     p.add_argument("--warmup", type=int, default=2)

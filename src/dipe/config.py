@@ -112,7 +112,7 @@ class TrainerConfig:
     checkpoint_every_n_steps: int = 1000  # 0: only at the end of each epoch
     val_every_n_epochs: int = 1
     progress_bar: bool = True
-    channels_last: bool = False  # NHWC activations: faster convolutions with oneDNN/cuDNN (bench/train_step.py)
+    channels_last: bool = True  # NHWC activations: faster convolutions (measured in BENCHMARKS.md), same loss
     compile: str = "off"  # torch.compile: "off", "objective" (fuses the loss's elementwise work), "all"
 
 

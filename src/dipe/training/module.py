@@ -123,13 +123,6 @@ class DiPEModule(L.LightningModule):
 
     # -- steps ------------------------------------------------------------------------------------
 
-    def on_fit_start(self) -> None:
-        if self.device.type == "cpu":
-            # Freed activations go back to the OS (see dipe.training.allocator): ~0.6 GiB less resident.
-            from dipe.training.allocator import fix_mmap_threshold
-
-            fix_mmap_threshold()
-
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         self.last_step = None  # the previous step's tensors must not live through this step's forward
         out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
