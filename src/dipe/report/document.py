@@ -229,7 +229,9 @@ main { max-width: 1100px; margin: 0 auto; padding: 24px 28px 48px; }
 h1 { font-size: 28px; margin: 8px 0 4px; }
 h2 { font-size: 20px; margin: 32px 0 8px; padding-bottom: 4px; border-bottom: 2px solid var(--line); }
 p.lead { font-size: 16px; color: var(--muted); margin-top: 0; }
-nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding-left: 18px; color: var(--muted); }
+nav ol { display: flex; flex-wrap: wrap; gap: 4px 22px; list-style: none; padding-left: 0; }
+nav li { counter-increment: toc; }
+nav li::before { content: counter(toc) ". "; color: var(--muted); }
 nav a { color: var(--accent); text-decoration: none; }
 code { font: 13px/1.4 ui-monospace, SFMono-Regular, Menlo, Consolas, monospace; background: var(--alt);
        padding: 1px 4px; border-radius: 3px; }
