@@ -101,3 +101,12 @@ def test_every_shipped_config_loads_and_the_ablations_match_table_ii():
     assert not configs["kitti_odom_all5"].objective.min_reprojection
     assert configs["kitti_odom_all3"].model.pose_mode == "all"
     assert configs["kitti_eigen_zhou"] == load_config(CONFIGS / "kitti_eigen_zhou.yaml")
+
+
+def test_zero_padded_override_stays_a_string():
+    from dipe.config import parse_overrides
+
+    assert parse_overrides(["--data.train_split", "07", "--trainer.max_steps", "10"]) == {
+        "data.train_split": "07",
+        "trainer.max_steps": 10,
+    }

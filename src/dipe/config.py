@@ -357,10 +357,13 @@ def parse_overrides(args: list[str]) -> dict[str, Any]:
                 raise ValueError(f"override {arg!r} has no value")
             text = args[i + 1]
             i += 2
-        try:
-            value = yaml.safe_load(text) if text != "" else ""
-        except yaml.YAMLError:
-            value = text
+        if re.fullmatch(r"[+-]?0\d+", text):
+            value = text  # "07" is a sequence name, not the number 7
+        else:
+            try:
+                value = yaml.safe_load(text) if text != "" else ""
+            except yaml.YAMLError:
+                value = text
         out[key.replace("-", "_")] = value
     return out
 

@@ -107,9 +107,10 @@ class Batch:
         return Batch(**{f.name: move(getattr(self, f.name)) for f in fields(self)})
 
     def pin_memory(self) -> Batch:
-        return Batch(
-            **{f.name: (v.pin_memory() if isinstance(v, Tensor) else v) for f in fields(self) for v in [getattr(self, f.name)]}
-        )
+        def pin(x):
+            return x.pin_memory() if isinstance(x, Tensor) else x
+
+        return Batch(**{f.name: pin(getattr(self, f.name)) for f in fields(self)})
 
 
 def _stack_optional(values: list[Tensor | None], what: str) -> Tensor | None:

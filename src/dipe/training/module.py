@@ -132,7 +132,7 @@ class DiPEModule(L.LightningModule):
                 k: round(float(v), 6) for k, v in self._last_finite.items() if "/" not in k or "scale0" in k
             }
             raise NonFiniteLossError(
-                f"loss is {float(out.loss)} at step {self.global_step} (epoch {self.current_epoch}, "
+                f"loss is {float(out.loss.detach())} at step {self.global_step} (epoch {self.current_epoch}, "
                 f"batch {batch_idx}: {batch.names[:4]}); last finite values: {last or 'none (first step)'}; "
                 "training stopped, the last good checkpoint is kept"
             )
