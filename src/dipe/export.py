@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from dipe.atomic import atomic_write
 from dipe.geometry import disp_to_depth
-from dipe.predict import atomic_write
 
 __all__ = ["FORMATS", "DepthGraph", "ExportResult", "OnnxDepthEstimator", "PoseGraph", "export_depth"]
 

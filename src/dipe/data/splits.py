@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import urllib.error
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
+
+from dipe.atomic import atomic_write_bytes
 
 __all__ = [
     "SPLIT_FILES",
@@ -157,7 +158,7 @@ def read_split(path: str | Path) -> list[SplitEntry]:
 def write_split(path: str | Path, entries: list[SplitEntry]) -> None:
     """Write entries in the same format (atomically), e.g. a subset for a quick evaluation."""
     lines = [" ".join([e.folder, str(e.frame)] + ([e.side] if e.side else [])) for e in entries]
-    _atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode())
+    atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode())
 
 
 def resolve_split(split: str | Path, splits_dir: str | Path | None = None) -> Path:
@@ -184,19 +185,6 @@ def sha256_of(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs follow the umask
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def fetch_splits(
@@ -237,12 +225,6 @@ def fetch_splits(
                 f"{url}: checksum mismatch (sha256 {got}, expected {digest}); not written. "
                 f"{how_to_get_splits(out)}"
             )
-        _atomic_write_bytes(target, data)
+        atomic_write_bytes(target, data)
         written.append(target)
     return written
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

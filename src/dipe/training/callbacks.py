@@ -8,11 +8,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -23,6 +21,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from dipe.atomic import atomic_write, atomic_write_bytes
 from dipe.data.sample import collate
 from dipe.training.step import compute_losses
 
@@ -39,25 +38,6 @@ __all__ = [
 ]
 
 
-def _atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """``write(file)`` into a temporary file beside ``path``, flush to disk, then rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    _atomic_write(path, lambda f: f.write(data))
-
-
 class AtomicCheckpointIO(TorchCheckpointIO):
     """``torch.save`` into a temporary file beside the target, then rename: a killed run never leaves a
     truncated checkpoint, and the previous one stays valid until the new one is complete.
@@ -66,7 +46,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any = None) -> None:
-        _atomic_write(Path(path), lambda f: torch.save(checkpoint, f))
+        atomic_write(Path(path), lambda tmp: torch.save(checkpoint, tmp), fsync=True)
 
 
 class AtomicModelCheckpoint(ModelCheckpoint):
@@ -347,15 +327,11 @@ class ErrorHistograms(L.Callback):
         axes[1].legend(fontsize=7, loc="upper right")
         fig.tight_layout()
         png = self.figure_dir / "error_histograms.png"
-        fd, tmp = tempfile.mkstemp(prefix=".error_histograms.", suffix=".png", dir=self.figure_dir)
-        os.close(fd)
         try:
-            fig.savefig(tmp, dpi=110)
-            os.replace(tmp, png)
+            atomic_write(png, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
         finally:
             plt.close(fig)
-            Path(tmp).unlink(missing_ok=True)
-        _atomic_write_bytes(
+        atomic_write_bytes(
             self.figure_dir / "error_histograms.json",
             json.dumps({"edges": self.edges.tolist(), "history": self.history}).encode(),
         )
