@@ -74,8 +74,9 @@ def main() -> None:
             )
         )
 
-    processor = platform.processor() or platform.machine()
-    print(f"machine: {processor}, {os.cpu_count()} CPUs, python {platform.python_version()}")
+    from dipe.system import cpu_name
+
+    print(f"machine: {cpu_name()}, {os.cpu_count()} CPUs, python {platform.python_version()}")
     print()
     print(f"load average before: {load_before:.1f} (other processes share the CPUs: compare CPU ms/frame)")
     print()

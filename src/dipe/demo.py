@@ -38,6 +38,7 @@ import torch
 from dipe.evaluation.depth import SYNTH_MOTION_CLASSES, DepthReport
 from dipe.evaluation.metrics import DEPTH_METRICS
 from dipe.evaluation.report import atomic_write_text, write_json
+from dipe.system import describe_machine
 
 __all__ = [
     "DEFAULT_MINUTES",
@@ -734,18 +735,7 @@ class DemoResult:
 
 
 def _machine() -> str:
-    import platform
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
-    return f"{cpu}, {os.cpu_count()} cores{gpu}; torch {torch.__version__}"
+    return describe_machine()
 
 
 def _figures(out: Path, train_dir: Path, evaluation: RunEvaluation) -> dict[str, str]:
