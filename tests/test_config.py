@@ -110,3 +110,24 @@ def test_zero_padded_override_stays_a_string():
         "data.train_split": "07",
         "trainer.max_steps": 10,
     }
+
+
+def test_pose_decoder_learning_rate_scale_makes_a_second_param_group():
+    from dipe.config import RunConfig, validate_config
+    from dipe.training.module import DiPEModule
+
+    cfg = RunConfig()
+    cfg.data.width, cfg.data.height = 64, 64
+    cfg.model.pretrained = "scratch"
+    cfg.optim.pose_decoder_lr_scale = 20.0
+    module = DiPEModule(cfg, pretrained="scratch")
+    groups = module.configure_optimizers()["optimizer"].param_groups
+    assert [g["lr"] for g in groups] == [1e-4, 2e-3]
+    n_decoder = sum(1 for _ in module.pose_net.decoder.parameters())
+    assert len(groups[1]["params"]) == n_decoder
+    assert len(groups[0]["params"]) + n_decoder == sum(1 for _ in module.parameters())
+    cfg.optim.pose_decoder_lr_scale = 0.0
+    import pytest
+
+    with pytest.raises(ValueError, match="pose_decoder_lr_scale"):
+        validate_config(cfg)

@@ -93,6 +93,7 @@ class OptimConfig:
     weight_decay: float = 0.0
     milestones: tuple[int, ...] = (15, 18)
     gamma: float = 0.2
+    pose_decoder_lr_scale: float = 1.0  # the pose decoder's lr is lr * this (1: the paper's single lr)
 
 
 @dataclass
@@ -489,6 +490,8 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(
             f"config key 'optim.milestones': {list(o.milestones)} must be increasing positive epochs"
         )
+    if o.pose_decoder_lr_scale <= 0:
+        raise ValueError(f"config key 'optim.pose_decoder_lr_scale' must be > 0, got {o.pose_decoder_lr_scale}")
     if o.weight_decay < 0:
         raise ValueError(f"config key 'optim.weight_decay' must be >= 0, got {o.weight_decay}")
 

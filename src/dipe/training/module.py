@@ -171,9 +171,16 @@ class DiPEModule(L.LightningModule):
 
     def configure_optimizers(self) -> dict:
         o = self.config.optim
-        optimiser = torch.optim.Adam(
-            self.parameters(), lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay
-        )
+        params = list(self.parameters())
+        groups: list[dict[str, Any]] = [{"params": params}]
+        decoder = getattr(self.pose_net, "decoder", None)
+        if o.pose_decoder_lr_scale != 1.0 and decoder is not None:
+            fast = {id(p) for p in decoder.parameters()}
+            groups = [
+                {"params": [p for p in params if id(p) not in fast]},
+                {"params": [p for p in params if id(p) in fast], "lr": o.lr * o.pose_decoder_lr_scale},
+            ]
+        optimiser = torch.optim.Adam(groups, lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay)
         scheduler = torch.optim.lr_scheduler.MultiStepLR(
             optimiser, milestones=list(o.milestones), gamma=o.gamma
         )
