@@ -153,14 +153,15 @@ def test_ablation_report_has_every_metric_per_class_time_and_memory(tmp_path):
 
 
 def test_peak_memory_sees_an_allocation():
-    with PeakMemory(interval_s=0.01) as m:
-        block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
-        block += 1
-        import time
+    import time
 
-        time.sleep(0.1)
-    assert m.peak_mib - m.start_mib > 40
-    del block
+    with PeakMemory(interval_s=0.01) as m:
+        block = np.full(256 * 2**20 // 8, 1.0)  # 256 MiB of fresh pages, all written
+        time.sleep(0.3)
+        kept = float(block[::4096].sum())
+        del block
+    assert kept > 0
+    assert m.peak_mib - m.start_mib > 128
 
 
 def test_cli_errors_before_work(tmp_path, capsys):
