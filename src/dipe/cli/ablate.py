@@ -10,6 +10,7 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     from dipe.ablate import DEFAULT_VARIANTS, VARIANTS
+    from dipe.cli.demo import add_run_options
 
     p = subparsers.add_parser(
         "ablate",
@@ -30,24 +31,13 @@ def register(subparsers) -> None:
         default=None,
         help="synthetic benchmark (default: the config's data.root, else OUT/data generated)",
     )
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)
-    p.add_argument("--preset", default="demo", help=argparse.SUPPRESS)
-    p.add_argument("--eval-max-images", type=int, default=0, help=argparse.SUPPRESS)
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a training config key, e.g. --set data.batch_size=4 (repeatable)",
-    )
+    add_run_options(p)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from dipe.ablate import AblationOptions, parse_variants, run_ablation
+    from dipe.cli.demo import parse_set_options
     from dipe.demo import check_budget
     from dipe.synth import SynthConfig
 
@@ -65,7 +55,7 @@ def _run(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         eval_max_images=args.eval_max_images,
         progress=not args.no_progress,
-        overrides=_overrides(args.set),
+        overrides=parse_set_options(args.set),
     )
     argv = sys.argv[2:] if sys.argv[1:2] == ["ablate"] else []
     result = run_ablation(options, command=("dipe ablate " + " ".join(shlex.quote(a) for a in argv)).strip())
@@ -75,13 +65,3 @@ def _run(args: argparse.Namespace) -> int:
     print(f"        {result.markdown.resolve()}")
     return 0
 
-
-def _overrides(items: list[str]) -> dict:
-    from dipe.config import parse_overrides
-
-    args = []
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        args.append("--" + item)
-    return parse_overrides(args)

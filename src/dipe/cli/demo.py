@@ -24,6 +24,12 @@ def register(subparsers) -> None:
         help="budget for training and evaluation in minutes (default 10; data generation is extra)",
     )
     p.add_argument("--data", type=Path, default=None, help="synthetic benchmark folder (default OUT/data)")
+    add_run_options(p)
+    p.set_defaults(func=_run)
+
+
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """Options that ``dipe demo`` and ``dipe ablate`` share."""
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true", help="no progress bars (logs, CI)")
@@ -38,7 +44,6 @@ def register(subparsers) -> None:
         metavar="KEY=VALUE",
         help="override a training config key, e.g. --set data.batch_size=4 (repeatable)",
     )
-    p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -56,7 +61,7 @@ def _run(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         eval_max_images=args.eval_max_images,
         progress=not args.no_progress,
-        overrides=_overrides(args.set),
+        overrides=parse_set_options(args.set),
     )
     command = (
         "dipe demo " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["demo"] else "dipe demo"
@@ -73,7 +78,8 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _overrides(items: list[str]) -> dict:
+def parse_set_options(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items -> config overrides (values read as YAML)."""
     from dipe.config import parse_overrides
 
     args = []
