@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import os
 import re
-import tempfile
 import types
 import typing
 from dataclasses import dataclass, field
@@ -22,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from dipe.atomic import atomic_write_text
 from dipe.objective import ObjectiveConfig
 
 __all__ = [
@@ -289,15 +288,7 @@ def config_to_yaml(config: RunConfig) -> str:
 def save_config(config: RunConfig, path: str | Path) -> Path:
     """Write ``config`` as YAML atomically (temporary file in the same folder, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(config_to_yaml(config))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, config_to_yaml(config))
     return path
 
 

@@ -18,8 +18,6 @@ Exported sets are stored sparse (row, column, depth per valid pixel) in one ``.n
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from dipe.atomic import atomic_write_bytes
 from dipe.data.calib import projection_matrix, read_kitti_calib
 
 __all__ = [
@@ -215,16 +214,7 @@ def save_ground_truth(path: str | Path, items: Sequence[GroundTruthDepth]) -> No
         cols=np.concatenate(cols) if cols else np.zeros(0, np.uint16),
         depths=np.concatenate(values) if values else np.zeros(0, np.float32),
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.getvalue())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs follow the umask
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def load_ground_truth(path: str | Path) -> list[GroundTruthDepth]:
@@ -292,9 +282,3 @@ def export_ground_truth(
         items.append(GroundTruthDepth(f"{e.folder} {e.frame:010d}", depth))
     save_ground_truth(out_path, items)
     return items
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -23,6 +23,7 @@ from PIL import Image
 from torch.utils.data import Dataset
 
 from dipe.data.calib import projection_matrix, read_kitti_calib, read_poses
+from dipe.data.ground_truth import read_depth_png  # one reader for the 16-bit metres*256 format
 from dipe.data.sample import Sample
 from dipe.geometry import intrinsics_from_integer_centres, normalise_intrinsics
 
@@ -48,21 +49,6 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> None:
         raise ValueError(f"{path}: depth must be finite and >= 0")
     value = np.clip(np.rint(depth * DEPTH_SCALE), 0, MAX_DEPTH_VALUE).astype(np.uint16)
     Image.fromarray(value).save(path, format="PNG")
-
-
-def read_depth_png(path: str | Path) -> np.ndarray:
-    """16-bit depth PNG -> ``[H, W]`` float32 metres (0 = no ground truth)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"depth file not found: {path}")
-    try:
-        with Image.open(path) as im:
-            if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
-                raise ValueError(f"{path}: depth PNG must be 16-bit greyscale, got mode {im.mode}")
-            value = np.array(im)
-    except (OSError, SyntaxError) as exc:
-        raise ValueError(f"{path}: cannot read depth PNG: {exc}") from exc
-    return (value.astype(np.float32) / np.float32(DEPTH_SCALE)).astype(np.float32)
 
 
 def read_motion_png(path: str | Path) -> np.ndarray:
