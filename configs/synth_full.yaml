@@ -7,3 +7,6 @@ data:
   train_split: train
   val_split: val
   eval_max_depth: 80.0
+trainer:
+  # From scratch (no ImageNet weights) the auto-mask traps the pose network; see docs/results.md section 4.
+  auto_mask_warmup_steps: 150

@@ -7,6 +7,7 @@ start-up, validation figures and ~320 MB checkpoints, so the suite trains as lit
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,3 +220,39 @@ def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(data_ro
     ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", weights_only=False)
     assert ckpt["global_step"] == 2
     assert all(bool(torch.isfinite(v).all()) for v in ckpt["state_dict"].values() if v.is_floating_point())
+
+
+def test_auto_mask_warmup_trains_the_first_steps_without_it_then_with_it(data_root, tmp_path, monkeypatch):
+    import dipe.training.module as module_mod
+    from dipe.training.module import objective_for_step
+
+    cfg = load_config(None, tiny_overrides(data_root, tmp_path / "run", **{"trainer.auto_mask_warmup_steps": 2}))
+    assert [objective_for_step(cfg, s).auto_mask for s in range(4)] == [False, False, True, True]
+    # everything but the auto-mask is the configured objective, and a config without warm-up is untouched
+    assert objective_for_step(cfg, 0) == dataclasses.replace(cfg.objective, auto_mask=False)
+    paper = load_config(None, tiny_overrides(data_root, tmp_path / "x"))
+    assert objective_for_step(paper, 0) is paper.objective and paper.trainer.auto_mask_warmup_steps == 0
+
+    seen: list[bool] = []
+    real = module_mod.compute_losses
+
+    def recording(batch, depth_net, pose_net, objective, *args, **kwargs):
+        if depth_net.training:
+            seen.append(objective.auto_mask)
+        return real(batch, depth_net, pose_net, objective, *args, **kwargs)
+
+    monkeypatch.setattr(module_mod, "compute_losses", recording)
+    cfg = load_config(
+        None,
+        tiny_overrides(
+            data_root,
+            tmp_path / "run",
+            **{"trainer.auto_mask_warmup_steps": 2, "trainer.max_steps": 4, "log.tensorboard": False},
+        ),
+    )
+    lines: list[str] = []
+    train(cfg, printer=lines.append)
+    assert seen == [False, False, True, True]
+    assert any("auto-mask off for the first 2 steps" in s for s in lines)
+    with pytest.raises(ValueError, match=r"trainer.auto_mask_warmup_steps.*-1"):
+        load_config(None, tiny_overrides(data_root, tmp_path / "y", **{"trainer.auto_mask_warmup_steps": -1}))

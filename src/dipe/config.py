@@ -114,6 +114,9 @@ class TrainerConfig:
     progress_bar: bool = True
     channels_last: bool = True  # NHWC activations: faster convolutions (measured in BENCHMARKS.md), same loss
     compile: str = "off"  # torch.compile: "off", "objective" (fuses the loss's elementwise work), "all"
+    # The first N optimiser steps train without the auto-mask (0: the paper, auto-mask from the start).
+    # From scratch, the auto-mask can trap the pose network: docs/results.md, "auto-mask warm-up".
+    auto_mask_warmup_steps: int = 0
 
 
 @dataclass
@@ -526,6 +529,10 @@ def validate_config(config: RunConfig) -> None:
     if t.checkpoint_every_n_steps < 0:
         raise ValueError(
             f"config key 'trainer.checkpoint_every_n_steps' must be >= 0, got {t.checkpoint_every_n_steps}"
+        )
+    if t.auto_mask_warmup_steps < 0:
+        raise ValueError(
+            f"config key 'trainer.auto_mask_warmup_steps' must be >= 0, got {t.auto_mask_warmup_steps}"
         )
     if t.val_every_n_epochs < 1:
         raise ValueError(f"config key 'trainer.val_every_n_epochs' must be >= 1, got {t.val_every_n_epochs}")

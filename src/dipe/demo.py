@@ -229,6 +229,9 @@ DEMO_TRAINING: dict[str, Any] = {
     "data.num_workers": 1,
     "data.val_max_samples": 16,
     "optim.lr": 5e-4,
+    # From scratch the auto-mask traps the pose network in a wrong motion; without it the motion is found
+    # in tens of steps, after which DiPE's full objective takes over (docs/results.md, section 4).
+    "trainer.auto_mask_warmup_steps": 150,
     "optim.milestones": [10_000],
     "trainer.max_epochs": 10_000,
     "trainer.checkpoint_every_n_steps": 0,

@@ -7,6 +7,7 @@ inference needs nothing but the file.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import lightning as L
@@ -19,13 +20,14 @@ from dipe.config import RunConfig, config_from_dict, config_to_dict
 from dipe.data.sample import Batch
 from dipe.evaluation.metrics import DEPTH_METRICS
 from dipe.geometry import disp_to_depth
-from dipe.objective import dipe_objective
+from dipe.objective import ObjectiveConfig, dipe_objective
 from dipe.training.step import StepOutput, compute_losses
 
 __all__ = [
     "DiPEModule",
     "NonFiniteLossError",
     "build_networks",
+    "objective_for_step",
     "step_scalars",
     "validation_depth_metrics",
 ]
@@ -52,6 +54,22 @@ def build_networks(
         pretrained=weights,
     )
     return depth_net, pose_net
+
+
+def objective_for_step(config: RunConfig, step: int) -> ObjectiveConfig:
+    """The objective optimised at ``step``: the configured one, without the auto-mask during the first
+    ``trainer.auto_mask_warmup_steps`` steps.
+
+    Why: from scratch, the auto-mask keeps only pixels where the current warp already beats the unwarped
+    source, and the loss is the mean over kept pixels; a pose network that starts with a wrong motion is
+    then trained on exactly the pixels that agree with it and stays wrong (on the synthetic benchmark its
+    translations point nowhere after hundreds of steps, even with ground-truth depth). Without the
+    auto-mask it finds the motion in tens of steps; once it has, the auto-mask helps (docs/results.md).
+    """
+    objective = config.objective
+    if step < config.trainer.auto_mask_warmup_steps and objective.auto_mask:
+        return dataclasses.replace(objective, auto_mask=False)
+    return objective
 
 
 def step_scalars(out: StepOutput) -> dict[str, Tensor]:
@@ -125,7 +143,8 @@ class DiPEModule(L.LightningModule):
 
     def training_step(self, batch: Batch, batch_idx: int) -> Tensor:
         self.last_step = None  # the previous step's tensors must not live through this step's forward
-        out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
+        objective = objective_for_step(self.config, self.global_step)
+        out = compute_losses(batch, self.depth_net, self.pose_net, objective, self.objective_fn)
         scalars = step_scalars(out)
         if not bool(torch.isfinite(out.loss)):
             last = {
@@ -144,6 +163,8 @@ class DiPEModule(L.LightningModule):
             if key != "loss":
                 self.log(f"train/{key}", value, batch_size=n)
         self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=n)
+        if self.config.trainer.auto_mask_warmup_steps:
+            self.log("train/auto_mask_on", float(objective.auto_mask), batch_size=n)
         return out.loss
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:

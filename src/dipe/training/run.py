@@ -190,6 +190,8 @@ def train(
         )
         source = module.pretrained_source
         printer("  ImageNet weights: " + (f"loaded ({source})" if source != "scratch" else "not loaded, from scratch"))
+        if t.auto_mask_warmup_steps and config.objective.auto_mask:
+            printer(f"  auto-mask off for the first {t.auto_mask_warmup_steps} steps (trainer.auto_mask_warmup_steps)")
         if ckpt_path is not None:
             printer(f"  resuming from {ckpt_path}")
             for stale in _stale_temporaries(ckpt_dir):  # what a killed run was writing: never complete
