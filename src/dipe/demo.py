@@ -875,7 +875,14 @@ def build_report(
                 Table(["stage", "wall time (s)"], [[k.replace("_s", ""), v] for k, v in timings.items()], digits=1),
                 f"Networks: depth and pose ResNet-{config.model.num_layers}, {pretrained}. Objective: DiPE "
                 f"(outlier mask l={config.objective.outlier_lower:g}, u={config.objective.outlier_upper:g}; weighted "
-                f"multi-scale f={config.objective.scale_factor:g}). Optimiser Adam, lr {config.optim.lr:g}. Precision "
+                f"multi-scale f={config.objective.scale_factor:g})"
+                + (
+                    f", the auto-mask switched on after {config.trainer.auto_mask_warmup_steps} steps (from scratch it "
+                    "would trap the pose network in a wrong motion; docs/results.md)"
+                    if config.trainer.auto_mask_warmup_steps and config.objective.auto_mask
+                    else ""
+                )
+                + f". Optimiser Adam, lr {config.optim.lr:g}. Precision "
                 f"{config.trainer.precision}. Training {training.status}; files in `train/`, evaluation outputs in "
                 "`eval/`, "
                 "all numbers in `metrics.json`.",
