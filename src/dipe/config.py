@@ -115,7 +115,7 @@ class TrainerConfig:
     channels_last: bool = True  # NHWC activations: faster convolutions (measured in BENCHMARKS.md), same loss
     compile: str = "off"  # torch.compile: "off", "objective" (fuses the loss's elementwise work), "all"
     # The first N optimiser steps train without the auto-mask (0: the paper, auto-mask from the start).
-    # From scratch, the auto-mask can trap the pose network: docs/results.md, "auto-mask warm-up".
+    # From scratch, the auto-mask can trap the pose network: docs/results.md, section 4.
     auto_mask_warmup_steps: int = 0
 
 
