@@ -25,7 +25,6 @@ saturated, so the truth is shrunk to the scale the networks start at.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -40,9 +39,10 @@ from dipe.config import parse_overrides
 from dipe.data.augment import AugmentedDataset
 from dipe.data.sample import Batch, collate
 from dipe.demo import demo_config
+from dipe.geometry import depth_to_disp
 from dipe.models.pose import PoseOutput
 from dipe.training.data import build_datasets
-from dipe.training.module import build_networks, validation_depth_metrics
+from dipe.training.module import build_networks, objective_for_step, validation_depth_metrics
 from dipe.training.step import compute_losses
 
 
@@ -77,8 +77,7 @@ class TrueDepth(nn.Module):
     def forward(self, images: Tensor) -> list[Tensor]:
         gt = self.batch.depth.clone()
         gt[gt <= 0] = 1000.0
-        depth = (gt * self.scale).clamp(self.min_depth, self.max_depth)
-        disp = (1 / depth - 1 / self.max_depth) / (1 / self.min_depth - 1 / self.max_depth)
+        disp = depth_to_disp(gt * self.scale, self.min_depth, self.max_depth)
         H, W = images.shape[-2:]
         return [F.interpolate(disp, size=(H >> r, W >> r), mode="bilinear", align_corners=False) for r in range(4)]
 
@@ -116,7 +115,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.manual_seed(a.seed)
     width, height = (int(v) for v in a.size.lower().split("x"))
-    overrides = {"data.width": width, "data.height": height, "data.batch_size": a.batch_size}
+    overrides = {
+        "data.width": width,
+        "data.height": height,
+        "data.batch_size": a.batch_size,
+        "trainer.auto_mask_warmup_steps": a.auto_mask_warmup,
+    }
     overrides.update(parse_overrides(["--" + item for item in a.set]))
     cfg = demo_config(a.data, Path("/tmp/unused"), 600, "cpu", overrides=overrides)
     o = cfg.objective
@@ -167,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     while step < a.steps:
         for batch in loader:
             depth_in.batch = pose_in.batch = batch
-            objective = dataclasses.replace(o, auto_mask=False) if step < a.auto_mask_warmup else o
+            objective = objective_for_step(cfg, step)
             with torch.autocast(**autocast):
                 out = compute_losses(batch, depth_in, pose_in, objective)
             optimiser.zero_grad()
