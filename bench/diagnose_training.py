@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     fast = [q for q in params if id(q) in decoder]
     if fast:
         groups.append({"params": fast, "lr": a.lr * a.pose_decoder_lr_scale})
-    optimiser = torch.optim.Adam(groups, lr=a.lr)
+    optimiser = torch.optim.Adam(groups, lr=a.lr, fused=True)  # as optim.fused
     autocast = dict(device_type="cpu", dtype=torch.bfloat16, enabled=not a.fp32)
 
     def val_abs_rel() -> float:

@@ -34,7 +34,7 @@ def main() -> int:
     if not args.no_channels_last:
         depth_net.to(memory_format=torch.channels_last)
         pose_net.to(memory_format=torch.channels_last)
-    opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=1e-4)
+    opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=1e-4, fused=True)  # as optim.fused
     B = args.batch
     frames = torch.nn.functional.interpolate(
         torch.rand(B * 3, 3, height // 8, width // 8), size=(height, width), mode="bilinear"

@@ -60,7 +60,7 @@ def run_case(args: argparse.Namespace) -> dict:
         if args.channels_last:
             net.to(memory_format=torch.channels_last)
     params = list(depth_net.parameters()) + list(pose_net.parameters())
-    opt = torch.optim.Adam(params, lr=1e-4)
+    opt = torch.optim.Adam(params, lr=1e-4, fused=args.adam == "fused")  # fused: as the trainer (optim.fused)
     cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier, recompute_errors=args.recompute)
     objective_fn = dipe_objective
     if args.compile in ("objective", "all"):
@@ -109,6 +109,7 @@ def run_case(args: argparse.Namespace) -> dict:
         "compile": args.compile,
         "malloc": args.malloc,
         "recompute": args.recompute,
+        "adam": args.adam,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -128,6 +129,7 @@ def main() -> int:
     p.add_argument("--channels-last", action="store_true")
     p.add_argument("--recompute", action="store_true", help="ObjectiveConfig.recompute_errors")
     p.add_argument("--compile", default="off", choices=["off", "objective", "all"], help="torch.compile")
+    p.add_argument("--adam", default="fused", choices=["fused", "loop"], help="optim.fused (default) or the loop")
     p.add_argument(
         "--malloc",
         default="default",
@@ -179,7 +181,7 @@ def main() -> int:
                         cmd.append("--no-outlier")
                     if args.channels_last:
                         cmd.append("--channels-last")
-                    cmd += ["--compile", args.compile, "--malloc", args.malloc] + (
+                    cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam] + (
                         ["--recompute"] if args.recompute else []
                     )
                     out = subprocess.run(cmd, capture_output=True, text=True)
@@ -220,7 +222,11 @@ def _format_row(r: dict) -> str:
     cells = [
         r["size"],
         str(r["batch"]),
-        r["precision"] + (" cl" if r["channels_last"] else ""),
+        r["precision"]
+        + (" cl" if r["channels_last"] else "")
+        + (f" compile:{r['compile']}" if r.get("compile", "off") != "off" else "")
+        + (" adam:loop" if r.get("adam") == "loop" else "")
+        + (" recompute" if r.get("recompute") else ""),
         r["mode"],
         "on" if r["outlier"] else "off",
         f"{r['s_per_step']:.3f}",

@@ -138,3 +138,89 @@ def test_recomputing_the_errors_in_backward_changes_neither_loss_nor_gradients()
     for a, b in zip(grads[0][1], grads[1][1], strict=True):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-9)
     torch.testing.assert_close(grads[0][2], grads[1][2], rtol=1e-6, atol=1e-9)
+
+
+def test_fused_adam_takes_the_same_steps_as_the_per_parameter_loop():
+    """Same gradients in, same parameters out (to float rounding): only the optimiser's kernel differs."""
+    from dipe.config import RunConfig
+    from dipe.training.module import DiPEModule
+
+    frames, K = _batch()
+    batch = Batch(frames=frames, offsets=OFFSETS, K_norm=K)
+    modules, optimisers = [], []
+    for fused in (True, False):
+        cfg = RunConfig()
+        cfg.model.pretrained = "scratch"
+        cfg.optim.lr = 1e-3
+        cfg.optim.fused = fused
+        torch.manual_seed(0)
+        modules.append(DiPEModule(cfg, pretrained="scratch"))
+        optimisers.append(modules[-1].configure_optimizers()["optimizer"])
+        assert optimisers[-1].defaults["fused"] is fused
+    fused_net, loop_net = modules
+    start = [p.detach().clone() for p in fused_net.parameters()]
+    for _ in range(3):
+        for opt in optimisers:
+            opt.zero_grad()
+        compute_losses(batch, fused_net.depth_net, fused_net.pose_net, cfg.objective).loss.backward()
+        for a, b in zip(fused_net.parameters(), loop_net.parameters(), strict=True):
+            b.grad = None if a.grad is None else a.grad.clone()
+        for opt in optimisers:
+            opt.step()
+    assert max((p - s).abs().max().item() for p, s in zip(fused_net.parameters(), start, strict=True)) > 1e-3
+    for a, b in zip(fused_net.parameters(), loop_net.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-7)
+
+
+def test_box_filter_and_its_backward_equal_average_pooling():
+    from dipe.photometric import _box3
+
+    def reference(x):
+        flat = x.reshape(-1, *x.shape[-3:])
+        return F.avg_pool2d(F.pad(flat, (1, 1, 1, 1), mode="reflect"), 3, 1).reshape(x.shape)
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 2, 3, 7, 9, dtype=torch.float64, generator=g).requires_grad_()
+    upstream = torch.rand(2, 2, 3, 7, 9, dtype=torch.float64, generator=g)
+    fast, slow = _box3(x), reference(x)
+    torch.testing.assert_close(fast, slow, rtol=0, atol=1e-14)
+    (g_fast,) = torch.autograd.grad(fast, x, upstream)
+    (g_slow,) = torch.autograd.grad(slow, x, upstream)
+    torch.testing.assert_close(g_fast, g_slow, rtol=0, atol=1e-14)
+    assert torch.autograd.gradcheck(_box3, (x[:1, :1].detach().requires_grad_(),))
+    cl = x.detach().float()[0].contiguous(memory_format=torch.channels_last)  # [2, 3, 7, 9] in NHWC
+    torch.testing.assert_close(_box3(cl), reference(cl), rtol=1e-6, atol=1e-7)
+
+
+def test_decoder_padding_in_bf16_changes_no_value():
+    """Padding in the input's precision under autocast gives the same disparities as padding in float32."""
+    from dipe.models.depth import _ReflectionPad
+
+    torch.manual_seed(0)
+    net = DepthNet(pretrained=None)
+    images = torch.rand(1, 3, 64, 96)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        fast = net(images)
+    for m in net.modules():  # back to autocast's float32 padding
+        if isinstance(m, _ReflectionPad):
+            m.forward = lambda x, m=m: torch.nn.ReflectionPad2d.forward(m, x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        slow = net(images)
+    for a, b in zip(fast, slow, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_decoder_padding_backward_equals_reflection_pad_backward():
+    from dipe.models.depth import _ReflectPad1
+
+    g = torch.Generator().manual_seed(0)
+    for shape in ((2, 3, 5, 7), (1, 2, 2, 3)):
+        x = torch.rand(shape, dtype=torch.float64, generator=g).requires_grad_()
+        upstream = torch.rand(shape[0], shape[1], shape[2] + 2, shape[3] + 2, dtype=torch.float64, generator=g)
+        fast = _ReflectPad1.apply(x)
+        slow = F.pad(x, (1, 1, 1, 1), mode="reflect")
+        torch.testing.assert_close(fast, slow, rtol=0, atol=0)
+        (g_fast,) = torch.autograd.grad(fast, x, upstream)
+        (g_slow,) = torch.autograd.grad(slow, x, upstream)
+        torch.testing.assert_close(g_fast, g_slow, rtol=0, atol=1e-14)
+        assert torch.autograd.gradcheck(_ReflectPad1.apply, (x,))

@@ -201,7 +201,9 @@ class DiPEModule(L.LightningModule):
                 {"params": [p for p in params if id(p) not in fast]},
                 {"params": [p for p in params if id(p) in fast], "lr": o.lr * o.pose_decoder_lr_scale},
             ]
-        optimiser = torch.optim.Adam(groups, lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay)
+        optimiser = torch.optim.Adam(
+            groups, lr=o.lr, betas=(o.beta1, o.beta2), weight_decay=o.weight_decay, fused=o.fused
+        )
         scheduler = torch.optim.lr_scheduler.MultiStepLR(
             optimiser, milestones=list(o.milestones), gamma=o.gamma
         )
