@@ -3,6 +3,7 @@
 Each case runs in its own process (peak RSS is per process), builds scratch ResNet-18 depth and pose
 networks, and times full steps (forward, view synthesis, objective, backward, Adam) after warm-up on a
 fixed batch of frames 0 -1 +1, through the same ``dipe.training.step.compute_losses`` the trainer uses.
+Each row also gives a machine-speed probe (float32 matrix products, GFLOP/s) measured just before it.
 
     python bench/train_step.py                      # the default grid, prints a Markdown table
     python bench/train_step.py --record             # ... and appends it, with the machine, to BENCHMARKS.md
@@ -36,18 +37,14 @@ def machine() -> str:
     return desc
 
 
-def run_case(args: argparse.Namespace) -> dict:
+def build_case(args: argparse.Namespace) -> dict:
+    """Networks, optimiser, a fixed batch and the autocast dtype for one ``--size``/``--batch``/``--precision``."""
     import torch
 
     from dipe.data.sample import Batch
     from dipe.models import DepthNet, PoseNet
-    from dipe.objective import ObjectiveConfig, dipe_objective
-    from dipe.training.step import compute_losses
+    from dipe.objective import dipe_objective
 
-    if args.malloc.startswith("fixed"):
-        from dipe.training.allocator import fix_mmap_threshold
-
-        fix_mmap_threshold(int(args.malloc.split(":")[1]) if ":" in args.malloc else 64 * 1024)
     torch.manual_seed(0)
     device = torch.device(args.device)
     width, height = (int(v) for v in args.size.split("x"))
@@ -61,7 +58,6 @@ def run_case(args: argparse.Namespace) -> dict:
             net.to(memory_format=torch.channels_last)
     params = list(depth_net.parameters()) + list(pose_net.parameters())
     opt = torch.optim.Adam(params, lr=1e-4, fused=args.adam == "fused")  # fused: as the trainer (optim.fused)
-    cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier, recompute_errors=args.recompute)
     objective_fn = dipe_objective
     if args.compile in ("objective", "all"):
         objective_fn = torch.compile(dipe_objective, dynamic=False)
@@ -76,14 +72,50 @@ def run_case(args: argparse.Namespace) -> dict:
     K_norm = torch.tensor([[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1.0]]).repeat(B, 1, 1)
     batch = Batch(frames=frames, offsets=(0, -1, 1), K_norm=K_norm).to(device)
     autocast_dtype = {"32": None, "bf16-mixed": torch.bfloat16, "16-mixed": torch.float16}[args.precision]
+    return {
+        "device": device,
+        "depth_net": depth_net,
+        "pose_net": pose_net,
+        "opt": opt,
+        "objective_fn": objective_fn,
+        "batch": batch,
+        "autocast_dtype": autocast_dtype,
+    }
 
-    def step() -> float:
-        with torch.autocast(device.type, dtype=autocast_dtype or torch.float32, enabled=autocast_dtype is not None):
-            out = compute_losses(batch, depth_net, pose_net, cfg, objective_fn)
-        opt.zero_grad(set_to_none=True)
+
+def make_step(case: dict, cfg):
+    """One full training step (forward, objective ``cfg``, backward, Adam) on the case's fixed batch."""
+    import torch
+
+    from dipe.training.step import compute_losses
+
+    device, dtype = case["device"], case["autocast_dtype"]
+
+    def step():
+        with torch.autocast(device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
+            out = compute_losses(case["batch"], case["depth_net"], case["pose_net"], cfg, case["objective_fn"])
+        case["opt"].zero_grad(set_to_none=True)
         out.loss.backward()
-        opt.step()
-        return out.loss
+        case["opt"].step()
+        return out.loss.detach()
+
+    return step
+
+
+def run_case(args: argparse.Namespace) -> dict:
+    import torch
+
+    from dipe.objective import ObjectiveConfig
+
+    if args.malloc.startswith("fixed"):
+        from dipe.training.allocator import fix_mmap_threshold
+
+        fix_mmap_threshold(int(args.malloc.split(":")[1]) if ":" in args.malloc else 64 * 1024)
+    probe = _sgemm_gflops() if args.device == "cpu" else None
+    case = build_case(args)
+    device, B = case["device"], args.batch
+    cfg = ObjectiveConfig(multiscale=args.mode, outlier_mask=not args.no_outlier, recompute_errors=args.recompute)
+    step = make_step(case, cfg)
 
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -114,10 +146,29 @@ def run_case(args: argparse.Namespace) -> dict:
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "loss": float(loss),
+        "sgemm_gflops": probe,
     }
     if device.type == "cuda":
         result["cuda_max_allocated_gib"] = torch.cuda.max_memory_allocated() / 2**30
     return result
+
+
+def _sgemm_gflops() -> float:
+    """Machine-speed probe: float32 4096^2 matrix products per second, median of 5 after 2.
+
+    This project's CPU is a shared virtual machine whose speed drifts by +-20% within an hour (seen:
+    209 to 298 GFLOP/s); the probe beside each row says how fast the machine was when it was measured.
+    """
+    import torch
+
+    a, b = torch.rand(4096, 4096), torch.rand(4096, 4096)
+    times = []
+    for i in range(7):
+        t0 = time.perf_counter()
+        a @ b
+        if i >= 2:
+            times.append(time.perf_counter() - t0)
+    return 2 * 4096**3 / statistics.median(times) / 1e9
 
 
 def main() -> int:
@@ -215,7 +266,7 @@ def _cuda() -> bool:
         return False
 
 
-COLUMNS = ["size", "batch", "variant", "mode", "outlier", "s/step", "samples/s", "peak RSS GiB"]
+COLUMNS = ["size", "batch", "variant", "mode", "outlier", "s/step", "samples/s", "peak RSS GiB", "sgemm GFLOP/s"]
 
 
 def _format_row(r: dict) -> str:
@@ -232,6 +283,7 @@ def _format_row(r: dict) -> str:
         f"{r['s_per_step']:.3f}",
         f"{r['samples_per_s']:.2f}",
         f"{r['peak_rss_gib']:.2f}",
+        f"{r['sgemm_gflops']:.0f}" if r.get("sgemm_gflops") else "-",
     ]
     if "cuda_max_allocated_gib" in r:
         cells.append(f"{r['cuda_max_allocated_gib']:.2f}")
