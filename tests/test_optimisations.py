@@ -100,10 +100,17 @@ def test_training_step_loss_equals_reference_and_channels_last_changes_nothing()
     out = compute_losses(batch, depth_net, pose_net, cfg)
     slow = reference_loss(frames, OFFSETS, out.disps, out.T_target_to_source, K, cfg)
     assert abs(out.loss.item() - slow.item()) <= 1e-5 * abs(slow.item())
+    # channels_last reorders the convolutions' float32 sums (~1e-7), which can flip a pixel sitting on a
+    # mask threshold and move the loss by more than that; in float64 the layouts must agree to rounding.
+    depth_net, pose_net = depth_net.double(), pose_net.double()
+    batch64 = Batch(frames=frames.double(), offsets=OFFSETS, K_norm=K)
+    nchw = compute_losses(batch64, depth_net, pose_net, cfg)
     depth_net.to(memory_format=torch.channels_last)
     pose_net.to(memory_format=torch.channels_last)
-    cl = compute_losses(batch, depth_net, pose_net, cfg).loss
-    assert abs(cl.item() - out.loss.item()) <= 1e-5 * abs(out.loss.item())
+    cl = compute_losses(batch64, depth_net, pose_net, cfg)
+    for a, b in zip(cl.disps, nchw.disps, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-7)
+    assert abs(cl.loss.item() - nchw.loss.item()) <= 1e-5 * abs(nchw.loss.item())
 
 
 def test_bf16_autocast_loss_within_one_percent_of_fp32():

@@ -61,6 +61,8 @@ class _ReflectionPad(nn.ReflectionPad2d):
 
     def forward(self, x: Tensor) -> Tensor:
         with torch.autocast(device_type=x.device.type, enabled=False):
+            if torch.jit.is_tracing() or not (torch.is_grad_enabled() and x.requires_grad):
+                return F.pad(x, (1, 1, 1, 1), mode="reflect")  # inference and export: no backward to speed up
             return _ReflectPad1.apply(x)
 
 
