@@ -231,3 +231,29 @@ def test_decoder_padding_backward_equals_reflection_pad_backward():
         (g_slow,) = torch.autograd.grad(slow, x, upstream)
         torch.testing.assert_close(g_fast, g_slow, rtol=0, atol=1e-14)
         assert torch.autograd.gradcheck(_ReflectPad1.apply, (x,))
+
+
+def test_compiled_objective_gives_the_eager_loss_and_gradients():
+    """``trainer.compile: objective`` (the fastest CPU setting) changes no value beyond float rounding."""
+    import shutil
+
+    if shutil.which("g++") is None:
+        pytest.skip("torch.compile on the CPU needs a C++ compiler (g++)")
+    frames, K = _batch(B=1, H=64, W=64)
+    results = []
+    for fn in (dipe_objective, torch.compile(dipe_objective, dynamic=False)):
+        disps = [
+            (torch.rand(1, 1, 64 >> r, 64 >> r, generator=torch.Generator().manual_seed(r)) * 0.3 + 0.02)
+            .requires_grad_()
+            for r in range(4)
+        ]
+        T = torch.eye(4).repeat(1, 2, 1, 1)
+        T[:, :, 0, 3] = torch.tensor([0.05, -0.05])
+        T.requires_grad_()
+        loss = fn(image_pyramid(frames, 4), OFFSETS, disps, T, K[:1], ObjectiveConfig()).loss
+        loss.backward()
+        results.append((loss.detach(), disps[0].grad, T.grad))
+    (eager, g_eager, t_eager), (compiled, g_compiled, t_compiled) = results
+    assert abs(compiled.item() - eager.item()) <= 1e-5 * abs(eager.item())
+    torch.testing.assert_close(g_compiled, g_eager, rtol=1e-4, atol=1e-7)
+    torch.testing.assert_close(t_compiled, t_eager, rtol=1e-4, atol=1e-7)
