@@ -218,19 +218,19 @@ def test_decoder_padding_in_bf16_changes_no_value():
 
 
 def test_decoder_padding_backward_equals_reflection_pad_backward():
-    from dipe.models.depth import _ReflectPad1
+    from dipe._padding import reflect_pad1
 
     g = torch.Generator().manual_seed(0)
     for shape in ((2, 3, 5, 7), (1, 2, 2, 3)):
         x = torch.rand(shape, dtype=torch.float64, generator=g).requires_grad_()
         upstream = torch.rand(shape[0], shape[1], shape[2] + 2, shape[3] + 2, dtype=torch.float64, generator=g)
-        fast = _ReflectPad1.apply(x)
+        fast = reflect_pad1(x)
         slow = F.pad(x, (1, 1, 1, 1), mode="reflect")
         torch.testing.assert_close(fast, slow, rtol=0, atol=0)
         (g_fast,) = torch.autograd.grad(fast, x, upstream)
         (g_slow,) = torch.autograd.grad(slow, x, upstream)
         torch.testing.assert_close(g_fast, g_slow, rtol=0, atol=1e-14)
-        assert torch.autograd.gradcheck(_ReflectPad1.apply, (x,))
+        assert torch.autograd.gradcheck(reflect_pad1, (x,))
 
 
 def test_compiled_objective_gives_the_eager_loss_and_gradients():

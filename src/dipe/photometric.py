@@ -10,6 +10,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from dipe._padding import reflect_pad1_adjoint
+
 __all__ = ["SSIM_C1", "SSIM_C2", "dssim", "photometric_error", "smoothness_loss"]
 
 SSIM_C1 = 0.01**2
@@ -48,7 +50,6 @@ class _Box3(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
-        ctx.input_shape = x.shape
         return _box3_valid(F.pad(x, (1, 1, 1, 1), mode="reflect"))
 
     @staticmethod
@@ -56,8 +57,7 @@ class _Box3(torch.autograd.Function):
         # Adjoint of the unpadded mean: the same mean over the gradient zero-padded by 2 (a full correlation).
         grad_padded = _box3_valid(F.pad(grad, (2, 2, 2, 2)))
         # Adjoint of reflection padding: fold the border rows and columns back onto the pixels they copy.
-        shape_only = grad.new_empty(ctx.input_shape)
-        return torch.ops.aten.reflection_pad2d_backward(grad_padded, shape_only, [1, 1, 1, 1])
+        return reflect_pad1_adjoint(grad_padded)
 
 
 def _box3(x: Tensor) -> Tensor:

@@ -10,39 +10,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from dipe._padding import reflect_pad1
 from dipe.models._checks import check_images
 from dipe.models.encoder import ResnetEncoder
 
 __all__ = ["DECODER_WIDTHS", "DepthDecoder", "DepthNet", "build_depth_net"]
 
 DECODER_WIDTHS = (16, 32, 64, 128, 256)
-
-
-class _ReflectPad1(torch.autograd.Function):
-    """Reflection padding by one pixel, with the backward written as a fold of the border.
-
-    ``reflection_pad2d_backward`` is slow on channels-last tensors: 12.4 ms for a bf16 [4, 16, 194, 642]
-    gradient on the project's CPU, where one strided copy plus four border adds take 0.9 ms.
-    """
-
-    @staticmethod
-    def forward(ctx, x: Tensor) -> Tensor:
-        return F.pad(x, (1, 1, 1, 1), mode="reflect")
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> Tensor:
-        # Padded row 0 copies row 1 and row H+1 copies row H-2 (columns likewise), so those pixels also
-        # receive the border's gradient; corners copy pixel (1, 1) and its mirrors.
-        out = grad[..., 1:-1, 1:-1].clone()
-        out[..., :, 1] += grad[..., 1:-1, 0]
-        out[..., :, -2] += grad[..., 1:-1, -1]
-        out[..., 1, :] += grad[..., 0, 1:-1]
-        out[..., -2, :] += grad[..., -1, 1:-1]
-        out[..., 1, 1] += grad[..., 0, 0]
-        out[..., 1, -2] += grad[..., 0, -1]
-        out[..., -2, 1] += grad[..., -1, 0]
-        out[..., -2, -2] += grad[..., -1, -1]
-        return out
 
 
 class _ReflectionPad(nn.ReflectionPad2d):
@@ -63,7 +37,7 @@ class _ReflectionPad(nn.ReflectionPad2d):
         with torch.autocast(device_type=x.device.type, enabled=False):
             if torch.jit.is_tracing() or not (torch.is_grad_enabled() and x.requires_grad):
                 return F.pad(x, (1, 1, 1, 1), mode="reflect")  # inference and export: no backward to speed up
-            return _ReflectPad1.apply(x)
+            return reflect_pad1(x)  # its backward is faster than aten's (dipe._padding)
 
 
 def _conv3x3(in_channels: int, out_channels: int) -> nn.Sequential:

@@ -1,0 +1,47 @@
+"""Reflection padding by one pixel with a fast backward, shared by SSIM's box filter and the depth decoder.
+
+``reflection_pad2d_backward`` is slow on this project's CPU: 2.3 ms for a float32 [8, 3, 194, 642]
+gradient and 12.4 ms for a channels-last bf16 [4, 16, 194, 642] one, where one strided copy plus the
+border adds below take 0.6 and 0.9 ms.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["reflect_pad1", "reflect_pad1_adjoint"]
+
+
+def reflect_pad1_adjoint(grad: Tensor) -> Tensor:
+    """Gradient ``[..., H + 2, W + 2]`` of a 1-pixel reflection padding -> gradient ``[..., H, W]`` of its input.
+
+    Padded row 0 copies row 1 and row H+1 copies row H-2 (columns likewise), so those pixels also receive
+    the border's gradient; the corners copy pixel (1, 1) and its mirrors.
+    """
+    out = grad[..., 1:-1, 1:-1].clone()
+    out[..., :, 1] += grad[..., 1:-1, 0]
+    out[..., :, -2] += grad[..., 1:-1, -1]
+    out[..., 1, :] += grad[..., 0, 1:-1]
+    out[..., -2, :] += grad[..., -1, 1:-1]
+    out[..., 1, 1] += grad[..., 0, 0]
+    out[..., 1, -2] += grad[..., 0, -1]
+    out[..., -2, 1] += grad[..., -1, 0]
+    out[..., -2, -2] += grad[..., -1, -1]
+    return out
+
+
+class _ReflectPad1(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        return F.pad(x, (1, 1, 1, 1), mode="reflect")
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        return reflect_pad1_adjoint(grad)
+
+
+def reflect_pad1(x: Tensor) -> Tensor:
+    """``F.pad(x, (1, 1, 1, 1), mode="reflect")`` with :func:`reflect_pad1_adjoint` as its backward."""
+    return _ReflectPad1.apply(x)
