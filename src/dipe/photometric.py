@@ -10,8 +10,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from dipe._padding import reflect_pad1_adjoint
-
 __all__ = ["SSIM_C1", "SSIM_C2", "dssim", "photometric_error", "smoothness_loss"]
 
 SSIM_C1 = 0.01**2
@@ -50,6 +48,7 @@ class _Box3(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
+        ctx.input_shape = x.shape
         return _box3_valid(F.pad(x, (1, 1, 1, 1), mode="reflect"))
 
     @staticmethod
@@ -57,7 +56,11 @@ class _Box3(torch.autograd.Function):
         # Adjoint of the unpadded mean: the same mean over the gradient zero-padded by 2 (a full correlation).
         grad_padded = _box3_valid(F.pad(grad, (2, 2, 2, 2)))
         # Adjoint of reflection padding: fold the border rows and columns back onto the pixels they copy.
-        return reflect_pad1_adjoint(grad_padded)
+        # aten's kernel, not dipe._padding's fold: under torch.compile (trainer.compile: objective) the
+        # fold's in-place border adds made the compiled bf16 step slower (1.10 against 0.92-0.98 s) and
+        # larger (2.48 against 2.21-2.28 GiB); eager, the two take 11 and 15 ms forward + backward here.
+        shape_only = grad.new_empty(ctx.input_shape)
+        return torch.ops.aten.reflection_pad2d_backward(grad_padded, shape_only, [1, 1, 1, 1])
 
 
 def _box3(x: Tensor) -> Tensor:
