@@ -1,8 +1,9 @@
-"""Reflection padding by one pixel with a fast backward, shared by SSIM's box filter and the depth decoder.
+"""Reflection padding by one pixel with a fast backward, for the depth decoder's convolutions.
 
 ``reflection_pad2d_backward`` is slow on this project's CPU: 2.3 ms for a float32 [8, 3, 194, 642]
 gradient and 12.4 ms for a channels-last bf16 [4, 16, 194, 642] one, where one strided copy plus the
-border adds below take 0.6 and 0.9 ms.
+border adds below take 0.6 and 0.9 ms. (SSIM's box filter keeps aten's adjoint: inside
+``torch.compile`` these in-place adds made the compiled step slower; see ``dipe.photometric._Box3``.)
 """
 
 from __future__ import annotations
