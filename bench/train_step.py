@@ -157,7 +157,7 @@ def _sgemm_gflops() -> float:
     """Machine-speed probe: float32 4096^2 matrix products per second, median of 5 after 2.
 
     This project's CPU is a shared virtual machine whose speed drifts by +-20% within an hour (seen:
-    209 to 298 GFLOP/s); the probe beside each row says how fast the machine was when it was measured.
+    209 to 330 GFLOP/s); the probe beside each row says how fast the machine was when it was measured.
     """
     import torch
 
