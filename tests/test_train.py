@@ -124,6 +124,10 @@ def test_run_reports_its_setup_and_one_line_per_epoch(trained):
     assert any("precision bf16-mixed" in s for s in lines) and any("ImageNet weights: not loaded" in s for s in lines)
     assert any("6 training samples" in s and "2 validation samples" in s for s in lines)
     assert any("batch: 2 per process, 2 in all" in s for s in lines)
+    from dipe.system import cpu_isa, usable_cores
+
+    layout = [s for s in lines if s.strip().startswith("cpu: ")]  # the CPU's ISA and the choices made from it
+    assert len(layout) == 1 and f"({cpu_isa()})" in layout[0] and f"{usable_cores()} threads" in layout[0]
     epochs = [s for s in lines if s.startswith("epoch ")]
     assert len(epochs) == 2 and "epoch 2/2" in epochs[1] and "val_abs_rel" in epochs[1]
 

@@ -147,6 +147,9 @@ class TrainerConfig:
     matmul_precision: str = "high"
     cudnn_benchmark: bool = True  # cuDNN picks the fastest kernels for the fixed training size (CUDA only)
     channels_last: bool = True  # NHWC activations: faster convolutions (measured in BENCHMARKS.md), same loss
+    # Intra-op threads of a CPU run; 0: the cores this process may use (its affinity). Printed in the
+    # run summary with the CPU's ISA (dipe.training.device.cpu_layout).
+    cpu_threads: int = 0
     compile: str = "off"  # torch.compile: "off", "objective" (fuses the loss's elementwise work), "all"
     # The first N optimiser steps train without the auto-mask (0: the paper, auto-mask from the start).
     # From scratch, the auto-mask can trap the pose network: docs/results.md, section 4.
@@ -636,6 +639,8 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(
             f"config key 'trainer.checkpoint_every_n_steps' must be >= 0, got {t.checkpoint_every_n_steps}"
         )
+    if t.cpu_threads < 0:
+        raise ValueError(f"config key 'trainer.cpu_threads' must be >= 0 (0: every usable core), got {t.cpu_threads}")
     if t.auto_mask_warmup_steps < 0:
         raise ValueError(
             f"config key 'trainer.auto_mask_warmup_steps' must be >= 0, got {t.auto_mask_warmup_steps}"

@@ -20,13 +20,15 @@ from dataclasses import dataclass, field
 import torch
 
 from dipe.config import TrainerConfig
-from dipe.system import cpu_flags
+from dipe.system import cpu_flags, cpu_isa, cpu_name, usable_cores
 
 __all__ = [
+    "CpuLayout",
     "DEVICE_CHOICES",
     "DeviceSettings",
     "apply_device_settings",
     "check_devices",
+    "cpu_layout",
     "cuda_capability",
     "device_settings",
     "pick_precision",
@@ -155,6 +157,54 @@ def resolve_device(device: str) -> str:
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     return device
+
+
+@dataclass(frozen=True)
+class CpuLayout:
+    """How a CPU run uses the machine, decided from the CPU's features and the config; printed in the run
+    summary so that a figure can be traced to the choices behind it.
+
+    Attributes:
+        cpu, isa: model name and widest vector ISA (:func:`dipe.system.cpu_isa`).
+        threads: intra-op threads (``trainer.cpu_threads``; 0 = the cores this process may use).
+        native_bf16: bfloat16 runs natively (AMX or AVX-512 BF16): ``bf16-mixed`` is the fast precision;
+            elsewhere oneDNN emulates it, slower than float32.
+        channels_last: NHWC activations (``trainer.channels_last``).
+    """
+
+    cpu: str
+    isa: str
+    threads: int
+    native_bf16: bool
+    channels_last: bool
+
+    def summary(self, precision: str) -> str:
+        fast = "bf16-mixed" if self.native_bf16 else "32"
+        why = (
+            "native bf16" if self.native_bf16 else f"no native bf16 on {self.isa}: bf16-mixed would be emulated, slower"
+        )
+        hint = "" if precision == fast else f"; the fast precision here is {fast} (trainer.precision)"
+        return (
+            f"cpu: {self.cpu} ({self.isa}), {self.threads} threads (trainer.cpu_threads), "
+            f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last), "
+            f"precision {precision} [{why}{hint}]"
+        )
+
+
+def cpu_layout(trainer: TrainerConfig, flags: set[str] | None = None, cores: int | None = None) -> CpuLayout:
+    """The :class:`CpuLayout` of a CPU run; ``flags`` and ``cores`` are read from the machine unless given
+    (tests pass them). Threads default to the usable cores: torch's own default counts the machine's
+    cores, which oversubscribes a process that a container or ``taskset`` limits to fewer."""
+    flags = cpu_flags() if flags is None else set(flags)
+    cores = usable_cores() if cores is None else int(cores)
+    threads = trainer.cpu_threads if trainer.cpu_threads > 0 else cores
+    return CpuLayout(
+        cpu=cpu_name(),
+        isa=cpu_isa(flags),
+        threads=threads,
+        native_bf16=bool(NATIVE_BF16_FLAGS & flags),
+        channels_last=bool(trainer.channels_last),
+    )
 
 
 def pick_precision(device: str) -> str:

@@ -83,7 +83,13 @@ def train(
     )
     from dipe.training.checkpoints import CheckpointRetention
     from dipe.training.data import DiPEDataModule, build_datasets
-    from dipe.training.device import apply_device_settings, check_devices, cuda_capability, device_settings
+    from dipe.training.device import (
+        apply_device_settings,
+        check_devices,
+        cpu_layout,
+        cuda_capability,
+        device_settings,
+    )
     from dipe.training.module import DiPEModule
 
     config = config_from_dict(_as_dict(config))  # re-validate: a config edited in code is checked too
@@ -160,6 +166,9 @@ def train(
         # (atomic adds): warn there instead of failing; the guarantee is in docs/gpu.md.
         deterministic = True if accelerator == "cpu" else "warn"
     apply_device_settings(settings)
+    layout = cpu_layout(t) if accelerator == "cpu" else None
+    if layout is not None:
+        torch.set_num_threads(layout.threads)
 
     trainer = L.Trainer(
         accelerator=accelerator,
@@ -190,6 +199,8 @@ def train(
             f"  device: {accelerator} x {trainer.num_devices} device(s) x {trainer.num_nodes} node(s), "
             f"strategy {t.strategy}, precision {settings.precision}" + (", deterministic" if t.deterministic else "")
         )
+        if layout is not None:
+            printer(f"  {layout.summary(settings.precision)}")
         for note in settings.notes:
             printer(f"  note: {note}")
         if t.compile == "all" and trainer.world_size > 1:

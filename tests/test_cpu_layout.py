@@ -1,0 +1,46 @@
+"""The CPU-dependent choices of a run, decided from the CPU's feature flags (forced here) and printed."""
+
+from __future__ import annotations
+
+import pytest
+
+from dipe.config import TrainerConfig, load_config
+from dipe.system import cpu_isa
+from dipe.training.device import cpu_layout
+
+AVX2 = {"sse4_2", "avx", "avx2", "fma"}  # an AMD EPYC (Zen) or an older Intel Core
+AVX512 = AVX2 | {"avx512f", "avx512bw", "avx512vl"}
+AMX = AVX512 | {"avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def test_isa_names_the_widest_vector_instructions():
+    assert cpu_isa(AVX2) == "AVX2"
+    assert cpu_isa(AVX512) == "AVX-512"
+    assert cpu_isa(AVX512 | {"avx512_bf16"}) == "AVX-512 BF16"
+    assert cpu_isa(AMX) == "AMX"
+    assert cpu_isa({"sse2", "sse4_1"}) == "no AVX2"
+
+
+def test_layout_follows_the_flags_and_says_why_in_the_summary():
+    avx2 = cpu_layout(TrainerConfig(), flags=AVX2, cores=2)
+    assert (avx2.isa, avx2.threads, avx2.native_bf16) == ("AVX2", 2, False)
+    line = avx2.summary("32")
+    assert "(AVX2), 2 threads" in line and "no native bf16 on AVX2" in line and "the fast precision" not in line
+    # Asking for bf16 where it is only emulated: the summary says which precision is the fast one here.
+    assert "the fast precision here is 32" in avx2.summary("bf16-mixed")
+
+    amx = cpu_layout(TrainerConfig(), flags=AMX, cores=2)
+    assert amx.isa == "AMX" and amx.native_bf16
+    assert "the fast precision here is bf16-mixed" in amx.summary("32")
+    assert "[native bf16]" in amx.summary("bf16-mixed")
+
+
+def test_config_keys_override_the_automatic_choice():
+    layout = cpu_layout(TrainerConfig(cpu_threads=1, channels_last=False), flags=AVX2, cores=16)
+    assert layout.threads == 1 and not layout.channels_last and "NCHW" in layout.summary("32")
+    assert cpu_layout(TrainerConfig(), flags=AVX2, cores=16).threads == 16
+
+
+def test_negative_thread_count_is_refused_by_name():
+    with pytest.raises(ValueError, match="trainer.cpu_threads"):
+        load_config(None, {"trainer.cpu_threads": -1})
