@@ -9,14 +9,20 @@ Layouts accepted by :class:`FolderDataset` (``root`` or ``root/split``):
   metres * 256, 0 = none), ``motion/`` (uint8 labels), ``poses.txt`` (KITTI odometry format) and
   ``calib.txt``: the synthetic benchmark's format, ``OUT/<split>/<seq>/{image,depth,motion}/``.
 
-Intrinsics, first found wins: ``intrinsics=(fx, fy, cx, cy)``; ``calib=`` a ``calib.txt``; a
-``calib.txt`` in the sequence folder; one in ``root``. ``(fx, fy, cx, cy)`` are pixels in the
-OpenCV/KITTI convention (integer pixel centres) unless all four are <= 2, in which case they are read as
-already normalised (``fx/W, fy/H, cx/W, cy/H``, continuous pixels, as ``Sample.K_norm``).
+Intrinsics, first found wins: ``intrinsics=(fx, fy, cx, cy)``; ``calib=`` a ``calib.txt``; ``fov=`` a
+horizontal field of view in degrees (principal point at the centre, square pixels: for footage without
+calibration; the assumed values are in ``notes``, printed in the run summary); a ``calib.txt`` in the
+sequence folder; one in ``root``. None of them is an error: there is no silent default.
+``(fx, fy, cx, cy)`` are pixels in the OpenCV/KITTI convention (integer pixel centres) unless all four
+are <= 2, in which case they are read as already normalised (``fx/W, fy/H, cx/W, cy/H``, continuous
+pixels, as ``Sample.K_norm``).
+
+``min_motion=`` drops samples whose target hardly differs from its neighbours (:mod:`dipe.data.measure`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +45,7 @@ __all__ = [
     "K_norm_from_pixels",
     "K_norm_from_projection",
     "check_size",
+    "fov_intrinsics",
     "load_frames",
     "load_rgb",
     "parse_intrinsics",
@@ -118,6 +125,17 @@ def K_norm_from_projection(P: np.ndarray, width: int, height: int) -> Tensor:
     return K_norm_from_pixels(P[0, 0], P[1, 1], P[0, 2], P[1, 2], width, height)
 
 
+def fov_intrinsics(fov: float, width: int, height: int) -> tuple[float, float, float, float]:
+    """A horizontal field of view (degrees) -> pixel ``(fx, fy, cx, cy)`` of a ``width x height`` image:
+    ``fx = fy = (W / 2) / tan(fov / 2)``, the principal point at the centre (integer pixel centres:
+    ``cx = (W - 1) / 2``), i.e. normalised ``fx / W = 0.5 / tan(fov / 2)``, ``cx / W = 0.5``."""
+    ok = isinstance(fov, (int, float)) and not isinstance(fov, bool) and math.isfinite(fov)
+    if not ok or not 0.0 < float(fov) < 180.0:
+        raise ValueError(f"data.options.fov must be a horizontal field of view in degrees inside (0, 180), got {fov!r}")
+    fx = (width / 2.0) / math.tan(math.radians(float(fov)) / 2.0)
+    return fx, fx, (width - 1) / 2.0, (height - 1) / 2.0
+
+
 def parse_intrinsics(value: str | Sequence[float]) -> tuple[float, float, float, float]:
     """``"fx,fy,cx,cy"`` or a 4-sequence -> floats; a clear error otherwise."""
     parts = value.split(",") if isinstance(value, str) else list(value)
@@ -179,11 +197,11 @@ class FolderDataset(Dataset):
         width: int | None = None,
         intrinsics: Sequence[float] | str | None = None,
         calib: str | Path | None = None,
+        fov: float | None = None,
+        min_motion: float | None = None,
     ) -> None:
         check_size(height, width)
-        self.offsets = tuple(int(o) for o in offsets)
-        if self.offsets.count(0) != 1:
-            raise ValueError(f"offsets {self.offsets} must contain the target 0 exactly once")
+        self._init_offsets(offsets)
         self.height, self.width = height, width
         base = Path(root)
         if not base.is_dir():
@@ -193,9 +211,7 @@ class FolderDataset(Dataset):
             if not base.is_dir():
                 raise FileNotFoundError(f"split folder not found: {base}")
         self.root = base
-        intr = parse_intrinsics(intrinsics) if intrinsics is not None else None
-        if calib is not None and not Path(calib).is_file():
-            raise FileNotFoundError(f"calibration file not found: {calib}")
+        self._check_intrinsic_options(intrinsics, calib, fov)
 
         seq_dirs = (
             [base]
@@ -204,26 +220,87 @@ class FolderDataset(Dataset):
         )
         if not seq_dirs:
             raise FileNotFoundError(f"no frames ({', '.join(IMAGE_EXTENSIONS)}) in {base} or its subfolders")
-        self.sequences: list[_Sequence] = []
-        self.index: list[tuple[int, int]] = []  # (sequence, frame) of each sample
-        lo, hi = min(self.offsets), max(self.offsets)
         for seq_dir in seq_dirs:
             frame_dir = self._frame_dir(seq_dir)
             assert frame_dir is not None
             frames = _images_in(frame_dir)
             W, H = image_size(frames[0])
-            K_norm = self._intrinsics(intr, calib, seq_dir, base, W, H)
+            K_norm = self._intrinsics(self._intr, calib, seq_dir, base, W, H, fov=fov)
             depth_dir = seq_dir / "depth" if (seq_dir / "depth").is_dir() else None
             motion_dir = seq_dir / "motion" if (seq_dir / "motion").is_dir() else None
             poses = read_poses(seq_dir / "poses.txt") if (seq_dir / "poses.txt").is_file() else None
             if poses is not None and len(poses) != len(frames):
                 raise ValueError(f"{seq_dir / 'poses.txt'}: {len(poses)} poses for {len(frames)} frames")
             name = seq_dir.name if seq_dir != base else base.name
-            s = len(self.sequences)
-            self.sequences.append(_Sequence(name, seq_dir, frames, K_norm, depth_dir, motion_dir, poses))
-            self.index += [(s, i) for i in range(-lo, len(frames) - hi)]
+            self._add_sequence(name, seq_dir, frames, K_norm, depth_dir, motion_dir, poses)
         if not self.index:
             raise ValueError(f"{base}: no frame has all of the offsets {self.offsets} inside its sequence")
+        if min_motion is not None:
+            self._filter_static(min_motion, [self.sequence_measures(s) for s in range(len(self.sequences))])
+
+    # -- construction steps shared with dipe.data.video.VideoDataset --------------------------------
+
+    def _init_offsets(self, offsets: Sequence[int]) -> None:
+        self.offsets = tuple(int(o) for o in offsets)
+        if self.offsets.count(0) != 1:
+            raise ValueError(f"offsets {self.offsets} must contain the target 0 exactly once")
+        self.sequences: list[_Sequence] = []
+        self.index: list[tuple[int, int]] = []  # (sequence, frame) of each sample
+        self.notes: list[str] = []  # what the run summary should say about the data (assumed intrinsics)
+        self.static_samples = 0  # samples dropped by min_motion
+        self.min_motion: float | None = None
+        self._measures: dict[int, object] = {}
+
+    def _check_intrinsic_options(self, intrinsics, calib, fov) -> None:
+        self._intr = parse_intrinsics(intrinsics) if intrinsics is not None else None
+        if calib is not None and not Path(calib).is_file():
+            raise FileNotFoundError(f"calibration file not found: {calib}")
+        if fov is not None:
+            fov_intrinsics(fov, 2, 2)  # the range check, before any file is read
+            if intrinsics is not None or calib is not None:
+                raise ValueError(f"data.options.fov {fov!r} and intrinsics/calib both given: choose one")
+
+    def _add_sequence(self, name, folder, frames, K_norm, depth_dir=None, motion_dir=None, poses=None) -> None:
+        lo, hi = min(self.offsets), max(self.offsets)
+        s = len(self.sequences)
+        self.sequences.append(_Sequence(name, folder, frames, K_norm, depth_dir, motion_dir, poses))
+        self.index += [(s, i) for i in range(-lo, len(frames) - hi)]
+
+    def sequence_measures(self, s: int):
+        """:class:`dipe.data.measure.FrameMeasures` of sequence ``s`` (its frames read once, then kept)."""
+        if s not in self._measures:
+            from dipe.data.measure import measure_frames
+
+            seq = self.sequences[s]
+            self._measures[s] = measure_frames(read_image_array(p, "image", mode="RGB") for p in seq.frames)
+        return self._measures[s]
+
+    def _filter_static(self, min_motion, measures: list) -> None:
+        """Keep the samples whose target moves at least ``min_motion`` from its neighbours."""
+        if min_motion is None:
+            return
+        ok = isinstance(min_motion, (int, float)) and not isinstance(min_motion, bool) and min_motion >= 0
+        if not ok or not math.isfinite(min_motion):
+            raise ValueError(f"data.options.min_motion must be a number >= 0 (grey levels), got {min_motion!r}")
+        from dipe.data.measure import sample_motion
+
+        self.min_motion = float(min_motion)
+        kept: list[tuple[int, int]] = []
+        for s, m in enumerate(measures):
+            targets = np.array([t for q, t in self.index if q == s], dtype=np.int64)
+            if len(targets) == 0:
+                continue
+            motion = sample_motion(m.motion, targets, self.offsets)
+            kept += [(s, int(t)) for t, v in zip(targets, motion, strict=True) if v >= min_motion]
+        self.static_samples = len(self.index) - len(kept)
+        if not kept:
+            everything = np.concatenate([m.motion for m in measures]) if measures else np.zeros(0)
+            median = float(np.median(everything)) if everything.size else 0.0
+            raise ValueError(
+                f"{self.root}: all {len(self.index)} samples move less than data.options.min_motion "
+                f"{min_motion} grey levels (median motion between neighbours {median:.2f}): no usable samples"
+            )
+        self.index = kept
 
     @staticmethod
     def _frame_dir(folder: Path) -> Path | None:
@@ -231,13 +308,21 @@ class FolderDataset(Dataset):
             return folder / "image"
         return folder if _images_in(folder) else None
 
-    @staticmethod
-    def _intrinsics(intr, calib, seq_dir: Path, base: Path, W: int, H: int) -> Tensor:
+    def _intrinsics(self, intr, calib, seq_dir: Path, base: Path, W: int, H: int, fov=None, what=None) -> Tensor:
         if intr is not None:
             if max(intr) <= 2.0:
                 fx, fy, cx, cy = intr
                 return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
             return K_norm_from_pixels(*intr, W, H)
+        if fov is not None:
+            fx, fy, cx, cy = fov_intrinsics(fov, W, H)
+            note = (
+                f"intrinsics assumed from data.options.fov {fov} deg: fx={fx:.1f}, fy={fy:.1f}, cx={cx:.1f}, "
+                f"cy={cy:.1f} (pixels of the {W}x{H} frames); wrong intrinsics bias depth and pose"
+            )
+            if note not in self.notes:
+                self.notes.append(note)
+            return K_norm_from_pixels(fx, fy, cx, cy, W, H)
         for path in ([Path(calib)] if calib is not None else []) + [
             seq_dir / "calib.txt",
             base / "calib.txt",
@@ -246,8 +331,10 @@ class FolderDataset(Dataset):
                 K = read_calib_K(path)
                 return K_norm_from_pixels(K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H)
         raise FileNotFoundError(
-            f"no intrinsics for {seq_dir}: give --intrinsics fx,fy,cx,cy (pixels) or a calib.txt "
-            f"(looked for {seq_dir / 'calib.txt'} and {base / 'calib.txt'})"
+            f"no intrinsics for {what or seq_dir}: give data.options.intrinsics [fx, fy, cx, cy] (pixels), "
+            f"a calib.txt, or data.options.fov DEGREES (horizontal field of view) for footage without "
+            f"calibration (looked for {seq_dir / 'calib.txt'}"
+            + (f" and {base / 'calib.txt'})" if base != seq_dir else ")")
         )
 
     def __len__(self) -> int:

@@ -13,13 +13,21 @@ from typing import Any
 
 from torch.utils.data import Dataset
 
-__all__ = ["DATASETS", "build_dataset", "check_dataset_name", "dataset_class", "register_dataset"]
+__all__ = [
+    "DATASETS",
+    "build_dataset",
+    "check_dataset_name",
+    "dataset_class",
+    "dataset_for_root",
+    "register_dataset",
+]
 
 DATASETS: dict[str, str] = {
     "synth": "dipe.data.synth:SynthDataset",
     "kitti": "dipe.data.kitti:KittiRawDataset",
     "kitti_odom": "dipe.data.kitti_odometry:KittiOdometryDataset",
     "folder": "dipe.data.folder:FolderDataset",
+    "video": "dipe.data.video:VideoDataset",
     "cityscapes": "dipe.data.cityscapes:CityscapesDataset",
 }
 _EXTRA: dict[str, type] = {}
@@ -60,6 +68,31 @@ def dataset_class(name: str) -> type:
         return getattr(module, cls_name)
     except AttributeError:
         raise ValueError(f"dataset {name!r}: module {module_name!r} has no class {cls_name!r}") from None
+
+
+def dataset_for_root(name: str, root: str) -> str:
+    """``"video"`` when ``root`` is a video file or a folder holding videos and no frames, else ``name``:
+    a config written for other data (``--config synth_demo``) trains on a video by naming it in
+    ``data.root`` alone."""
+    from pathlib import Path
+
+    from dipe.data.video import is_video, video_files
+
+    path = Path(root) if root else None
+    if path is None or name == "video":
+        return name
+    if path.is_file() and is_video(path):
+        return "video"
+    if not path.exists() and is_video(path):
+        return "video"  # the video dataset's own error names the missing file
+    if path.is_dir() and video_files(path):
+        from dipe.data.folder import IMAGE_EXTENSIONS
+
+        has_frames = any(p.suffix.lower() in IMAGE_EXTENSIONS for p in path.iterdir()) or any(
+            d.is_dir() and d.name in ("train", "val", "image") for d in path.iterdir()
+        )
+        return name if has_frames else "video"
+    return name
 
 
 def build_dataset(

@@ -28,7 +28,10 @@ __all__ = [
     "KeyedDataset",
     "RunDatasets",
     "build_datasets",
+    "check_training_data",
     "fixed_subset",
+    "prepare_data_config",
+    "write_split",
     "shard_for_validation",
 ]
 
@@ -158,6 +161,56 @@ def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
         val = build_dataset(d.dataset, d.root, d.val_split, d.offsets, d.height, d.width, d.options)
         val = fixed_subset(val, d.val_max_samples)
     return RunDatasets(train=train, val=val)
+
+
+def prepare_data_config(config: RunConfig) -> list[str]:
+    """Settle what the data keys leave open, in place, before the config is saved; returns what to print.
+
+    A ``data.root`` that is a video (or a folder of videos) selects the ``video`` dataset whatever the
+    config named, and its decoded frames are cached in ``video_cache/`` beside the run folder unless
+    ``data.options.cache`` names a folder.
+    """
+    from dipe.data.registry import dataset_for_root
+
+    d = config.data
+    notes = []
+    chosen = dataset_for_root(d.dataset, d.root)
+    if chosen != d.dataset:
+        notes.append(f"data.dataset: video (chosen from data.root {d.root}; the config said {d.dataset!r})")
+        d.dataset = chosen
+    if d.dataset == "video" and "cache" not in d.options:
+        d.options = {**d.options, "cache": str(config.run_dir.parent / "video_cache")}
+    return notes
+
+
+def check_training_data(datasets: RunDatasets, config: RunConfig):
+    """The data check of ``dipe check`` on folder and video training data (None for other datasets).
+
+    Raises ValueError naming why when no training sample is usable.
+    """
+    from dipe.data.folder import FolderDataset
+
+    train = datasets.train
+    if not isinstance(train, FolderDataset):
+        return None
+    from dipe.data.check import check_dataset
+
+    report = check_dataset(train, source=config.data.root)
+    if report.usable_samples == 0:
+        reasons = "; ".join(f.message for f in report.findings if f.level == "error") or "no samples"
+        raise ValueError(f"{config.data.root}: no usable training samples: {reasons}")
+    return report
+
+
+def write_split(datasets: RunDatasets, run_dir) -> None:
+    """A video dataset's time split (which frames train, which validate) as ``run_dir/split.json``."""
+    if hasattr(datasets.train, "split_record"):
+        import json
+        from pathlib import Path
+
+        from dipe.atomic import atomic_write_text
+
+        atomic_write_text(Path(run_dir) / "split.json", json.dumps(datasets.train.split_record(), indent=2) + "\n")
 
 
 class DiPEDataModule(L.LightningDataModule):

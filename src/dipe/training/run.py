@@ -82,7 +82,13 @@ def train(
         Throughput,
     )
     from dipe.training.checkpoints import CheckpointRetention
-    from dipe.training.data import DiPEDataModule, build_datasets
+    from dipe.training.data import (
+        DiPEDataModule,
+        build_datasets,
+        check_training_data,
+        prepare_data_config,
+        write_split,
+    )
     from dipe.training.device import apply_device_settings, check_devices, cuda_capability, device_settings
     from dipe.training.module import DiPEModule
 
@@ -95,7 +101,9 @@ def train(
     settings = device_settings(t, accelerator, cuda_capability() if accelerator != "cpu" else None)
     check_devices(accelerator, _devices(config), t.num_nodes)
 
+    data_notes = prepare_data_config(config)  # a video root picks the video dataset and its frame cache
     datasets = build_datasets(config)
+    data_check = check_training_data(datasets, config)  # folder and video data: refused when unusable
     n_val = len(datasets.val) if datasets.val is not None else 0  # type: ignore[arg-type]
 
     L.seed_everything(t.seed, workers=True, verbose=False)
@@ -108,6 +116,7 @@ def train(
     ckpt_dir = run_dir / "checkpoints"
     run_dir.mkdir(parents=True, exist_ok=True)
     save_config(config, run_dir / "config.yaml")
+    write_split(datasets, run_dir)  # video data: which frames train and which validate
 
     name_pattern = "epoch={epoch:02d}-step={step:06d}"
     retention = CheckpointRetention(parse_keep_checkpoints(t.keep_checkpoints), ckpt_dir)
@@ -200,6 +209,10 @@ def train(
             f"({config.data.train_split}), {n_val} validation samples ({config.data.val_split}), "
             f"{config.data.width}x{config.data.height}, offsets {list(config.data.offsets)}"
         )
+        for note in data_notes + list(getattr(datasets.train, "notes", [])):
+            printer(f"  note: {note}")
+        if data_check is not None:
+            printer(f"  {data_check.summary_line()} (dipe check {config.data.root} for the table)")
         printer(
             f"  batch: {per_process} per process, {per_process * trainer.world_size} in all; "
             f"{config.data.num_workers} loader workers"
