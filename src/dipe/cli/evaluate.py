@@ -76,9 +76,17 @@ def register(subparsers) -> None:
     )
     accept_overrides(p)
     p.add_argument("--checkpoint", required=True, type=Path, help="a dipe train checkpoint or model folder")
-    p.add_argument("--dataset", required=True, choices=["kitti_odom", "synth"])
-    p.add_argument("--data", required=True, type=Path)
-    p.add_argument("--sequence", required=True, help="kitti_odom: 09 or 10; synth: the sequence folder name")
+    p.add_argument(
+        "--dataset", default=None, choices=["kitti_odom", "synth", "video"],
+        help="default: video when --data is a video file, else required",
+    )
+    p.add_argument("--data", required=True, type=Path, help="dataset root, or a video file (with --poses)")
+    p.add_argument("--sequence", help="kitti_odom: 09 or 10; synth: the sequence folder name")
+    p.add_argument(
+        "--poses", type=Path, help="video: ground-truth camera-to-world poses, KITTI format, one line per frame"
+    )
+    p.add_argument("--stride", type=int, default=1, help="video: every N-th frame (the poses are of every frame)")
+    p.add_argument("--cache", type=Path, default=None, help="video: decoded-frame cache (default runs/video_cache)")
     p.add_argument("--split", default="test", help="synth: split folder (default test)")
     p.add_argument("--camera", type=int, default=2, choices=[0, 2], help="kitti_odom: 2 colour, 0 greyscale")
     p.add_argument(
@@ -268,14 +276,45 @@ def _depth(args: argparse.Namespace) -> int:
 
 def _pose(args: argparse.Namespace) -> int:
     from dipe.data.frames import TargetFrames
+    from dipe.data.video import is_video
     from dipe.evaluation.pose import check_pose_mode, evaluate_pose
     from dipe.inference import PoseEstimator, check_inference_overrides
 
     overrides = check_inference_overrides(overrides_of(args))
+    if args.dataset is None:
+        if not is_video(args.data):
+            raise ValueError("--dataset is required unless --data is a video file (kitti_odom, synth or video)")
+        args.dataset = "video"
+    if args.dataset == "video":
+        if args.poses is None:
+            raise ValueError(f"--poses FILE (KITTI format, one pose per frame) is needed to evaluate {args.data}")
+        if not args.poses.is_file():
+            raise FileNotFoundError(f"pose file not found: {args.poses}")
+    elif args.sequence is None:
+        raise ValueError(f"--sequence is required for --dataset {args.dataset}")
     estimator = PoseEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
     check_pose_mode(estimator.pose_mode, estimator.num_frames, args.pose_mode)
     height, width = getattr(estimator, "height", None), getattr(estimator, "width", None)
-    if args.dataset == "kitti_odom":
+    if args.dataset == "video":
+        from dipe.data.calib import read_poses
+        from dipe.data.video import VideoDataset
+
+        # The pose evaluation reads no intrinsics: a placeholder (normalised, centred) satisfies the dataset.
+        dataset = VideoDataset(
+            args.data, "all", offsets=(0,), height=height, width=width, stride=args.stride, cache=args.cache,
+            intrinsics=(1.0, 1.0, 0.5, 0.5),
+        )
+        if len(dataset.videos) != 1:
+            raise ValueError(f"--poses describe one video; {args.data} holds {len(dataset.videos)}: give one file")
+        decoded = dataset.videos[0]
+        poses = read_poses(args.poses)
+        if len(poses) <= decoded.indices[-1]:
+            raise ValueError(
+                f"{args.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of {args.data}"
+            )
+        gt = poses[decoded.indices]
+        frames = TargetFrames(dataset)
+    elif args.dataset == "kitti_odom":
         from dipe.data.kitti_odometry import KittiOdometryDataset
 
         try:

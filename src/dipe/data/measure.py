@@ -2,7 +2,8 @@
 ``dipe check`` reports and ``data.options.min_motion`` filters on.
 
 Every frame is first reduced to a small greyscale image, ``WORK_WIDTH`` pixels wide (box-filtered, the
-height by the frame's aspect), in grey levels 0-255. Between neighbouring frames ``a`` and ``b``:
+height by the frame's aspect; smaller frames keep their size), in grey levels 0-255. Between
+neighbouring frames ``a`` and ``b``:
 
 - ``motion``: the mean absolute difference of the two small images after each has had its own mean
   brightness removed, in grey levels (0-255). A camera that does not move gives the sensor and codec
@@ -53,6 +54,7 @@ def small_grey(rgb: np.ndarray, width: int = WORK_WIDTH) -> np.ndarray:
         rgb = rgb[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
     grey = rgb.astype(np.float32)
     H, W = grey.shape
+    width = min(width, W)
     height = max(1, round(H * width / W))
     if (H, W) == (height, width):
         return grey

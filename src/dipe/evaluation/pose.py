@@ -34,6 +34,7 @@ __all__ = [
     "chain_relative_poses",
     "evaluate_pose",
     "plot_trajectory",
+    "reference_snippet_ates",
     "snippet_ates",
     "window_offsets",
 ]
@@ -90,6 +91,31 @@ def snippet_ates(gt_poses: np.ndarray, pred_snippets: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dict[str, tuple[float, float]]:
+    """The snippet ATE (mean, std) of two predictors that look at no image, scored like a network:
+
+    - ``zero motion``: the camera never moves (every snippet position at its start);
+    - ``constant velocity``: straight ahead along the camera's z axis at the sequence's mean ground-truth
+      speed (the snippet ATE fits one scale per snippet, so only the direction matters).
+
+    A pose network that does not beat constant velocity has learnt no more than "the car drives forward".
+    """
+    gt_poses = np.asarray(gt_poses, dtype=np.float64)
+    N = len(gt_poses)
+    if N < snippet_length:
+        raise ValueError(f"sequence of {N} frames is shorter than a snippet ({snippet_length})")
+    gt_snips = np.stack([gt_poses[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+    speed = float(np.mean(np.linalg.norm(np.diff(gt_poses[:, :3, 3], axis=0), axis=1))) if N > 1 else 0.0
+    still = np.tile(np.eye(4), (snippet_length, 1, 1))
+    ahead = still.copy()
+    ahead[:, 2, 3] = speed * np.arange(snippet_length)
+    out = {}
+    for name, snippet in (("zero motion", still), ("constant velocity", ahead)):
+        ates = snippet_ates(gt_snips, np.repeat(snippet[None], len(gt_snips), axis=0))
+        out[name] = (float(np.mean(ates)), float(np.std(ates)))
+    return out
+
+
 class _FrameCache:
     def __init__(self, frames: Sequence[Tensor]) -> None:
         self.frames = frames
@@ -131,6 +157,7 @@ class PoseReport:
     pred_poses: np.ndarray  # aligned camera-to-world of the ground truth's first frame
     gt_poses: np.ndarray
     pred_poses_unaligned: np.ndarray | None = None  # the chained estimate, camera-to-first-camera
+    references: dict | None = None  # snippet ATE (mean, std) of zero motion and constant velocity
 
     FILES = (
         "trajectory_pred.kitti.txt",
@@ -155,6 +182,8 @@ class PoseReport:
             ["KITTI rotation error (deg/100 m)", self.r_err],
             ["KITTI segments (100-800 m)", self.segments],
         ]
+        for name, (mean, std) in (self.references or {}).items():
+            rows.append([f"reference: {name}, ATE {self.snippet_length}-frame snippets (m)", f"{mean:.4f} ± {std:.4f}"])
         head = f"Pose evaluation, {self.mode!r} pose network ({self.num_frames} frames).\n\n"
         return head + markdown_table(["metric", "value"], rows)
 
@@ -274,6 +303,7 @@ def evaluate_pose(
         pred_poses=aligned,
         gt_poses=gt_rel,
         pred_poses_unaligned=traj,
+        references=reference_snippet_ates(gt_poses, snippet_length),
     )
     if out_dir is not None:
         report.write(out_dir, plot=plot)

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dipe.data.video import VIDEO_EXTENSIONS, VideoInfo
+
 __all__ = [
     "IMAGE_EXTENSIONS",
     "VIDEO_EXTENSIONS",
@@ -27,7 +29,6 @@ __all__ = [
 ]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
-VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 _GLOB_CHARS = set("*?[")
 
 
@@ -106,42 +107,37 @@ def read_image(path: Path) -> np.ndarray:
         raise InputError(f"not a readable image ({type(exc).__name__}: {exc})") from None
 
 
-@dataclass(frozen=True)
-class VideoInfo:
-    fps: float
-    frames: int  # 0: unknown
-
-
 def open_video(path: Path) -> tuple[VideoInfo, Iterator[np.ndarray]]:
-    """Frame rate, frame count (when the container says) and an iterator of RGB frames ``[H, W, 3]``."""
+    """Frame rate, frame count (when the container says) and an iterator of RGB frames ``[H, W, 3]``:
+    the one decoder of :mod:`dipe.data.video`, its errors as :class:`InputError`."""
     try:
-        import av
+        import av  # noqa: F401
     except ImportError:
         av = None
     if av is not None:
+        from dipe.data.video import iter_video_frames, probe_video
+
+        def reason(exc: Exception) -> str:
+            return str(exc).removeprefix(f"{path}: ")
+
         try:
-            container = av.open(str(path))
-            stream = container.streams.video[0]
-        except Exception as exc:  # noqa: BLE001 - any failure to open means "not a readable video"
-            raise InputError(f"not a readable video ({type(exc).__name__}: {exc})") from None
-        rate = stream.average_rate or stream.guessed_rate
-        info = VideoInfo(float(rate) if rate else 25.0, int(stream.frames or 0))
+            info = probe_video(path)
+        except (ValueError, FileNotFoundError) as exc:
+            raise InputError(reason(exc)) from None
 
         def frames() -> Iterator[np.ndarray]:
             try:
-                for frame in container.decode(stream):
-                    yield frame.to_ndarray(format="rgb24")
-            except Exception as exc:  # noqa: BLE001
-                raise InputError(f"video decoding failed ({type(exc).__name__}: {exc})") from None
-            finally:
-                container.close()
+                yield from iter_video_frames(path)
+            except ValueError as exc:
+                raise InputError(reason(exc)) from None
 
         return info, frames()
     try:  # pragma: no cover - only without PyAV
         import imageio.v3 as iio
 
         meta = iio.immeta(path)
-        return VideoInfo(float(meta.get("fps", 25.0)), 0), (np.asarray(f)[..., :3] for f in iio.imiter(path))
+        info = VideoInfo(float(meta.get("fps", 25.0)), 0, 0, 0)
+        return info, (np.asarray(f)[..., :3] for f in iio.imiter(path))
     except Exception as exc:  # noqa: BLE001
         raise InputError(f"not a readable video; install PyAV (pip install av): {exc}") from None
 
