@@ -11,6 +11,10 @@ finding naming what to fix:
 - duplicated frames, exposure jumps (``> EXPOSURE_JUMP`` grey levels of mean brightness);
 - intrinsics unknown, or implying a horizontal field of view outside 30-150 degrees;
 - fewer than 100 training samples, or none at all (an error).
+
+Why this file is long: the findings' rules, the report they fill and the three sources that feed them
+(videos decoded on the fly, folder and video datasets, any dataset's samples) are one contract, read
+together when a threshold changes.
 """
 
 from __future__ import annotations

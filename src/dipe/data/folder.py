@@ -331,8 +331,8 @@ class FolderDataset(Dataset):
                 K = read_calib_K(path)
                 return K_norm_from_pixels(K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H)
         raise FileNotFoundError(
-            f"no intrinsics for {what or seq_dir}: give data.options.intrinsics [fx, fy, cx, cy] (pixels), "
-            f"a calib.txt, or data.options.fov DEGREES (horizontal field of view) for footage without "
+            f"no intrinsics for {what or seq_dir}: give --intrinsics fx,fy,cx,cy (pixels; data.options.intrinsics "
+            f"in a config), a calib.txt, or data.options.fov DEGREES (horizontal field of view) for footage without "
             f"calibration (looked for {seq_dir / 'calib.txt'}"
             + (f" and {base / 'calib.txt'})" if base != seq_dir else ")")
         )
