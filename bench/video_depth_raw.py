@@ -1,0 +1,101 @@
+"""Depth of a model trained on a video, on the real KITTI raw sample's frames against their Velodyne depth,
+beside the row prior (mean ground-truth depth per image row): the depth half of docs/results.md's
+"Your own video" section.
+
+    python bench/video_depth_raw.py --checkpoint runs/kitti07/train/checkpoints/last.ckpt \\
+        [--data ../shared/data/kitti_raw_sample] [--out runs/kitti07/depth_raw]
+
+The sample has Velodyne scans for frames 0, 3, ..., 39. The row prior is built from the scans of frames
+0-18 and both predictors are scored on frames 21-39 (Garg crop, 1e-3-80 m, per-image median scaling,
+the published pixel convention), so the prior never sees the images it is scored on. With
+``--video OUT.mp4`` the script also writes the sample's 40 frames as an mp4 with its calib.txt beside it,
+for ``dipe check``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT.parent / "shared" / "data" / "kitti_raw_sample"
+DRIVE = "2011_09_26/2011_09_26_drive_sample_sync"
+PRIOR_FRAMES = list(range(0, 19, 3))
+EVAL_FRAMES = list(range(21, 40, 3))
+
+
+def write_video(data: Path, out: Path) -> None:
+    import av
+    from PIL import Image
+
+    from dipe.data.calib import write_calib
+    from dipe.data.ground_truth import read_raw_calib
+
+    frames = sorted((data / DRIVE / "image_02" / "data").glob("*.png"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with av.open(str(out), mode="w", format="mp4") as container:
+        stream = container.add_stream("libx264", rate=Fraction(10))
+        stream.options = {"crf": "12"}
+        stream.pix_fmt = "yuv420p"
+        with Image.open(frames[0]) as first:
+            stream.width, stream.height = first.size[0] - first.size[0] % 2, first.size[1] - first.size[1] % 2
+        for path in frames:
+            rgb = np.array(Image.open(path).convert("RGB"))[: stream.height, : stream.width]
+            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    K = read_raw_calib(data / "2011_09_26").P_rect[2][:, :3]
+    write_calib(out.parent / "calib.txt", K, key="P2")
+    print(f"wrote {out} ({len(frames)} frames, {stream.width}x{stream.height}) and {out.parent / 'calib.txt'}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", type=Path)
+    p.add_argument("--data", type=Path, default=SAMPLE)
+    p.add_argument("--out", type=Path, default=ROOT / "runs" / "kitti07" / "depth_raw")
+    p.add_argument("--video", type=Path, help="also write the sample's frames as this mp4 (+ calib.txt)")
+    args = p.parse_args(argv)
+    if args.video is not None:
+        write_video(args.data, args.video)
+    if args.checkpoint is None:
+        return 0
+
+    from dipe.data.kitti import KittiRawDataset
+    from dipe.data.splits import SplitEntry, write_split
+    from dipe.evaluation.depth import DepthOptions, evaluate_depth
+    from dipe.evaluation.row_prior import row_depth_prior
+    from dipe.inference import DepthEstimator
+
+    estimator = DepthEstimator.from_checkpoint(args.checkpoint, device="cpu")
+    with tempfile.TemporaryDirectory() as tmp:
+        def dataset(frames: list[int], name: str) -> KittiRawDataset:
+            split = Path(tmp) / f"{name}.txt"
+            write_split(split, [SplitEntry(DRIVE, f, "l") for f in frames])
+            return KittiRawDataset(
+                args.data, split, offsets=(0,), height=estimator.height, width=estimator.width,
+                depth="velodyne", legacy_minus_one=True,
+            )
+
+        prior_set = dataset(PRIOR_FRAMES, "prior")
+        prior = row_depth_prior(prior_set[i].depth for i in range(len(prior_set)))
+        options = DepthOptions(
+            ground_truth="KITTI raw sample Velodyne scans of frames 21-39 in camera 2, published pixel convention; "
+            "row prior from the scans of frames 0-18"
+        )
+        report = evaluate_depth(
+            estimator.predict_batch, dataset(EVAL_FRAMES, "eval"), options, reference_prior=prior, out_dir=args.out
+        )
+    print(report.markdown())
+    print(f"wrote {args.out}/metrics.json, metrics.md, per_image.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
