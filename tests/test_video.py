@@ -172,14 +172,28 @@ def test_calib_beside_the_video(clip, tmp_path):
         ({"fov": 0}, r"fov .*\(0, 180\), got 0"),
         ({"fov": 180}, r"fov .*\(0, 180\), got 180"),
         ({"stride": 0}, r"stride must be an integer >= 1, got 0"),
+        ({"stride": 1.5}, r"stride must be an integer >= 1, got 1.5"),
         ({"val_fraction": 1.0}, r"val_fraction must be in \[0, 1\), got 1.0"),
         ({"val_fraction": -0.1}, r"val_fraction must be in \[0, 1\), got -0.1"),
-        ({"min_motion": -1}, r"min_motion must be a number >= 0"),
     ],
 )
 def test_bad_options(clip, tmp_path, options, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=r"clip.mp4: data.options." + message):
         _dataset(clip, "train", tmp_path / "c", **options)
+
+
+def test_min_motion_must_be_a_number(clip, tmp_path):
+    with pytest.raises(ValueError, match=r"min_motion must be a number >= 0 \(grey levels\), got -1"):
+        _dataset(clip, "train", tmp_path / "c", min_motion=-1)
+
+
+def test_bad_option_on_the_command_line_is_one_line(clip, tmp_path, capsys):
+    args = ["train", "--config", "synth_demo", "--data.root", str(clip), "--data.options.fov", "200",
+            "--out", str(tmp_path / "run")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "clip.mp4: data.options.fov" in err and "got 200" in err
+    assert not (tmp_path / "run").exists()
 
 
 def test_corrupt_and_truncated_videos_name_the_file(tmp_path, clip):

@@ -285,9 +285,13 @@ class VideoDataset(FolderDataset):
         check_size(height, width)
         self._init_offsets(offsets)
         self.height, self.width = height, width
-        stride = check_stride(stride)
-        val_fraction = check_val_fraction(val_fraction)
         root = Path(root)
+        try:  # an impossible option is one line naming the data and the value
+            stride = check_stride(stride)
+            val_fraction = check_val_fraction(val_fraction)
+            self._check_intrinsic_options(intrinsics, calib, fov)
+        except ValueError as exc:
+            raise ValueError(f"{root}: {exc}") from None
         if not root.exists():
             raise FileNotFoundError(f"video not found: {root}")
         videos = video_files(root)
@@ -304,7 +308,6 @@ class VideoDataset(FolderDataset):
         self.stride, self.val_fraction = stride, val_fraction
         self.gap = max(abs(o) for o in self.offsets)
         self.cache = Path(cache) if cache is not None else DEFAULT_CACHE
-        self._check_intrinsic_options(intrinsics, calib, fov)
         # Headers first: a folder mixing sizes, or an unreadable file, fails before any decoding.
         infos = [(v, probe_video(v)) for v in videos]
         sizes = {(i.width, i.height) for _, i in infos}
