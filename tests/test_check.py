@@ -113,3 +113,21 @@ def test_frame_folder_and_kitti_odometry_sample(shared, capsys, tmp_path):
     assert s.fov_deg == pytest.approx(horizontal_fov(707.0912, 1226), abs=0.01)
     assert report.ok
     assert main(["check", str(seq), "--out", str(tmp_path / "r")]) == 0
+
+
+def test_any_dataset_is_checked_from_its_samples(tmp_path):
+    """check_samples works on any dataset's samples (KITTI, Cityscapes, synth); here a folder of frames
+    sliding by 2 pixels, measured between each target and its neighbours as the video path does."""
+    from test_train_fixtures import make_tiny_dataset
+
+    from dipe.data.check import check_dataset, check_samples
+    from dipe.data.folder import FolderDataset
+
+    root = make_tiny_dataset(tmp_path / "d", {"train": 12})
+    ds = FolderDataset(root, "train")
+    by_samples, by_frames = check_samples(ds), check_dataset(ds)
+    a, b = by_samples.sequences[0], by_frames.sequences[0]
+    assert a.usable_samples == b.usable_samples == 10 and a.static_share == b.static_share == 0.0
+    # min over the two neighbours per target against the per-pair median: the same footage, close numbers.
+    assert a.motion_median == pytest.approx(b.motion_median, rel=0.2)
+    assert a.fov_deg == pytest.approx(b.fov_deg) == pytest.approx(horizontal_fov(0.8 * 64, 64))
