@@ -33,6 +33,7 @@ __all__ = [
     "STATIC_MOTION",
     "WORK_WIDTH",
     "FrameMeasures",
+    "Measurer",
     "measure_frames",
     "sample_motion",
     "small_grey",
