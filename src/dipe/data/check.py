@@ -442,10 +442,13 @@ def check_samples(dataset, max_samples: int = 400, source: str = "") -> DataChec
         # Each entry is one sample (its own target and sources): sample i's motion is motion[i].
         k = len(d["motion"])
         measures.brightness = np.append(measures.brightness, measures.brightness[-1:])
-        checks.append(sequence_check(
+        check = sequence_check(
             name, source, measures, width, height, (0, 1), np.arange(k), _pixels(d["K"], width, height),
             "the dataset's calibration",
-        ))
+        )
+        check.frames = k  # the samples measured (each a target with its own neighbours), not frames in a row
+        check.findings = _findings(check, (0, 1), None)
+        checks.append(check)
     return DataCheck(source or "dataset", checks)
 
 
