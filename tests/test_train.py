@@ -35,6 +35,7 @@ class TrainedRun:
     config: RunConfig
     result: TrainResult
     lines: list[str]
+    bar: str = ""  # what the progress bar wrote
 
     @property
     def run(self) -> Path:
@@ -43,12 +44,18 @@ class TrainedRun:
 
 @pytest.fixture(scope="module")
 def trained(data_root, tmp_path_factory) -> TrainedRun:
-    """2 epochs of 3 steps in bf16, validated after each, a step checkpoint every 3 steps."""
-    extra = {"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed", "trainer.checkpoint_every_n_steps": 3}
+    """2 epochs of 3 steps in bf16, validated after each, a step checkpoint every 3 steps, a progress bar."""
+    import contextlib
+    import io
+
+    extra = {"trainer.max_epochs": 2, "trainer.precision": "bf16-mixed", "trainer.checkpoint_every_n_steps": 3,
+             "trainer.progress_bar": True, "trainer.progress_every_n_steps": 1}
     cfg = load_config(None, tiny_overrides(data_root, tmp_path_factory.mktemp("trained") / "run", **extra))
     lines: list[str] = []
-    result = train(cfg, printer=lines.append)
-    return TrainedRun(cfg, result, lines)
+    bar = io.StringIO()
+    with contextlib.redirect_stdout(bar):
+        result = train(cfg, printer=lines.append)
+    return TrainedRun(cfg, result, lines, bar.getvalue())
 
 
 def test_schedule_is_15_epochs_at_lr_3_at_lr_over_5_2_at_lr_over_25():
@@ -126,6 +133,44 @@ def test_run_reports_its_setup_and_one_line_per_epoch(trained):
     assert any("batch: 2 per process, 2 in all" in s for s in lines)
     epochs = [s for s in lines if s.startswith("epoch ")]
     assert len(epochs) == 2 and "epoch 2/2" in epochs[1] and "val_abs_rel" in epochs[1]
+    # After the first step (not timed) and five more: the measured speed; at the end, why it stopped.
+    speed = [s for s in lines if s.strip().startswith("measured ")]
+    assert len(speed) == 1 and " steps/s (" in speed[0] and " s/step)" in speed[0]
+    r = trained.result
+    assert (r.stop_reason, r.steps_planned, r.time_cap_s) == ("epochs", 6, None) and r.seconds_per_step > 0
+    assert lines[-1] == "  stopped at step 6 of 6: its epochs" and not r.stopped_by_time_cap
+    # One bar over the run's 6 steps (not one per 3-step epoch), so its remaining time is the run's.
+    assert "/6 [" in trained.bar and "6/6 [" in trained.bar and "/3 [" not in trained.bar
+
+
+def test_train_max_time_shorter_than_the_set_up_stops_before_the_first_step(data_root, tmp_path, capsys):
+    """``dipe train --max-time`` counts from the start, set-up included: 1 ms is over before the first step,
+    and the last line says that no step finished."""
+    from dipe.cli import main
+
+    run = tmp_path / "run"
+    extra = {"trainer.max_epochs": 2, "log.tensorboard": False}
+    args = [f"--{k}={v}" for k, v in tiny_overrides(data_root, run, **extra).items()]
+    assert main(["train", *args, "--max-time", "0.001"]) == 0
+    out = capsys.readouterr().out
+    assert out.rstrip().splitlines()[-1] == (
+        "dipe train: no training step finished within the time cap of 0.001 s: nothing was trained, and the speed "
+        "of this machine was not measured"
+    )
+    assert "dipe train: done at step 0 (epoch 0); no checkpoint" in out
+    assert not (run / "checkpoints" / "last.ckpt").exists()  # nothing trained, nothing to resume from
+
+
+def test_stop_message_by_hand():
+    from dipe.training.progress import format_duration, stop_message
+
+    assert stop_message("time", 7, 400, 0.5, 12.0) == (
+        "stopped by the time cap of 12 s at step 7 of 400: under-trained; the full run takes about 3.3 min on this "
+        "machine at the measured 0.5 s/step"
+    )
+    assert stop_message("steps", 400, 400, 0.5) == "stopped at step 400 of 400: its steps"
+    assert [format_duration(x) for x in (0.001, 42, 200, 2400, 9000)] == ["0.001 s", "42 s", "3.3 min", "40 min",
+                                                                         "2.5 h"]
 
 
 def test_saved_config_reloads_to_the_same_run(trained):

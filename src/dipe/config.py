@@ -116,7 +116,7 @@ class TrainerConfig:
 
     max_epochs: int = 20
     max_steps: int = -1  # -1: no step limit
-    max_time: str = ""  # "DD:HH:MM:SS", or seconds; empty: no limit
+    max_time: str = ""  # a time cap, "DD:HH:MM:SS" or seconds, counted from the set-up on; empty: no cap
     accelerator: str = "auto"
     devices: int | str = "auto"
     strategy: str = "auto"

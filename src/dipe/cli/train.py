@@ -44,7 +44,12 @@ def register(subparsers) -> None:
         "(compute capability >= 8.0), else 16-mixed on a GPU, 32 on CPU (docs/gpu.md)",
     )
     p.add_argument("--max-steps", dest="max_steps", type=int)
-    p.add_argument("--max-time", dest="max_time", help="DD:HH:MM:SS or seconds")
+    p.add_argument(
+        "--max-time",
+        dest="max_time",
+        help="a time cap, DD:HH:MM:SS or seconds, counted from the start (set-up included); a run it stops "
+        "short says so at the end, with how long the full run takes at the measured speed",
+    )
     p.add_argument("--seed", type=int)
     p.add_argument(
         "--deterministic",
@@ -106,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
     except NonFiniteLossError as exc:
         print(f"dipe train: stopped: {exc}", file=sys.stderr)
         return 1
-    print(
-        f"dipe train: done at step {result.global_step} (epoch {result.epoch}); "
-        f"last checkpoint {result.last_checkpoint}"
-    )
+    saved = f"last checkpoint {result.last_checkpoint}" if result.last_checkpoint.is_file() else "no checkpoint"
+    print(f"dipe train: done at step {result.global_step} (epoch {result.epoch}); {saved}")
+    if result.stopped_by_time_cap:  # the last line says so: a capped run is not the run its config describes
+        print(f"dipe train: {result.stop_message()}")
     return 0

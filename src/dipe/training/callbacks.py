@@ -1,7 +1,8 @@
 """What happens around the loop, kept out of the loss code: throughput, images of masks and warps, the
 photometric-error distributions of fixed validation samples (the paper's Fig. 3), a per-step metrics
-file and a one-line summary per epoch. The checkpoint callbacks live in :mod:`dipe.training.checkpoints`
-(re-exported here).
+file and a one-line summary per epoch. The checkpoint callbacks live in :mod:`dipe.training.checkpoints`,
+the run's clock (speed and expected end, the whole-run progress bar, the time cap) in
+:mod:`dipe.training.progress`; both are re-exported here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from torch.utils.data import Dataset
 from dipe.atomic import atomic_write, atomic_write_bytes
 from dipe.data.sample import collate
 from dipe.training.checkpoints import AtomicCheckpointIO, AtomicModelCheckpoint, FinalCheckpoint
+from dipe.training.progress import RunClock, StepProgressBar, TimeCap
 from dipe.training.step import compute_losses
 
 __all__ = [
@@ -31,7 +33,10 @@ __all__ = [
     "FinalCheckpoint",
     "ImageLogger",
     "MetricsFile",
+    "RunClock",
+    "StepProgressBar",
     "Throughput",
+    "TimeCap",
     "tensorboard_writer",
 ]
 

@@ -7,7 +7,9 @@ Run folder layout (``config.run_dir``): ``config.yaml``, ``checkpoints/last.ckpt
 
 from __future__ import annotations
 
+import math
 import os
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,28 @@ class TrainResult:
     global_step: int
     epoch: int
     metrics: dict[str, float] = field(default_factory=dict)
+    # Why it stopped (dipe.training.progress: "steps", "epochs", "time", ...), the steps it was set up for,
+    # the measured wall time per step after the first (NaN: too few steps), the time cap (None: none).
+    stop_reason: str = ""
+    steps_planned: int = 0
+    seconds_per_step: float = math.nan
+    time_cap_s: float | None = None
+    first_step_s: float = math.nan
+
+    @property
+    def stopped_by_time_cap(self) -> bool:
+        from dipe.training.progress import STOP_TIME
+
+        return self.stop_reason == STOP_TIME
+
+    def stop_message(self) -> str:
+        """``stopped by the time cap ... at step K of N: under-trained; the full run takes about ...``."""
+        from dipe.training.progress import stop_message
+
+        return stop_message(
+            self.stop_reason, self.global_step, self.steps_planned, self.seconds_per_step, self.time_cap_s,
+            self.first_step_s,
+        )
 
 
 def resolve_resume(resume: str | os.PathLike | None, run_dir: Path) -> Path | None:
@@ -66,9 +90,10 @@ def train(
     """Train (or continue) the run described by ``config``; returns where it ended.
 
     Every check that can fail (paths, splits, sizes, precision, resume file) happens before the first step.
+    ``trainer.max_time`` counts from this call, set-up included (:class:`~dipe.training.progress.TimeCap`).
     """
+    started = time.monotonic()
     import lightning as L
-    from lightning.pytorch.callbacks import TQDMProgressBar
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from dipe.training.callbacks import (
@@ -85,6 +110,7 @@ def train(
     from dipe.training.data import DiPEDataModule, build_datasets
     from dipe.training.device import apply_device_settings, check_devices, cuda_capability, device_settings
     from dipe.training.module import DiPEModule
+    from dipe.training.progress import RunClock, StepProgressBar, TimeCap
 
     config = config_from_dict(_as_dict(config))  # re-validate: a config edited in code is checked too
     run_dir = config.run_dir
@@ -134,7 +160,11 @@ def train(
             )
         )
     throughput = Throughput()
+    clock = RunClock(printer=printer)
+    max_time = parse_max_time(t.max_time)
     callbacks += [
+        clock,
+        *([TimeCap(max_time, started=started)] if max_time is not None else []),
         throughput,
         MetricsFile(run_dir / "metrics.jsonl", config.log.every_n_steps),
         ErrorHistograms(
@@ -150,7 +180,7 @@ def train(
     if config.log.images_every_n_steps and config.log.tensorboard:
         callbacks.append(ImageLogger(config.log.images_every_n_steps, config.log.num_images))
     if t.progress_bar:
-        callbacks.append(TQDMProgressBar(refresh_rate=t.progress_every_n_steps))
+        callbacks.append(StepProgressBar(refresh_rate=t.progress_every_n_steps))
     callbacks += list(extra_callbacks or [])
     loggers = [TensorBoardLogger(save_dir=str(run_dir), name="tb", version="")] if config.log.tensorboard else False
 
@@ -169,7 +199,7 @@ def train(
         precision=settings.precision,
         max_epochs=t.max_epochs,
         max_steps=t.max_steps,
-        max_time=parse_max_time(t.max_time),
+        max_time=None,  # the TimeCap callback above
         deterministic=deterministic,
         logger=loggers,
         callbacks=callbacks,
@@ -225,13 +255,22 @@ def train(
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
         trainer.fit(module, datamodule=DiPEDataModule(config, datasets), ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
-    return TrainResult(
+    p = clock.finish(trainer)
+    result = TrainResult(
         run_dir=run_dir,
         last_checkpoint=ckpt_dir / "last.ckpt",
         global_step=trainer.global_step,
         epoch=trainer.current_epoch,
         metrics=metrics,
+        stop_reason=p.stop_reason,
+        steps_planned=p.steps_planned,
+        seconds_per_step=p.seconds_per_step,
+        time_cap_s=p.time_cap_s,
+        first_step_s=p.first_step_s,
     )
+    if trainer.is_global_zero and p.stop_reason:
+        printer(f"  {result.stop_message()}")
+    return result
 
 
 def _stale_temporaries(ckpt_dir: Path) -> list[Path]:
