@@ -114,6 +114,10 @@ def test_demo_settings_are_read_from_the_packaged_yaml(tmp_path, monkeypatch):
     assert config.optim.lr == 5e-4 and config.data.batch_size == 8 and config.trainer.devices == 1
     assert (config.data.width, config.data.height) == (64, 64)  # half of tiny's 128x64, at least 64
     assert config.trainer.auto_mask_warmup_steps == 150 and config.trainer.max_time == "60"
+    # The recipe is a number of steps (the preset's trainer.max_steps); the clock is only an optional cap.
+    assert config.trainer.max_steps == 1000
+    uncapped = demo_config(data, tmp_path / "run", None, "cpu", max_steps=7)
+    assert (uncapped.trainer.max_time, uncapped.trainer.max_steps) == ("", 7)
     copy = tmp_path / "configs"
     shutil.copytree(dipe.config.PACKAGED_CONFIGS, copy)
     text = (copy / "demo.yaml").read_text().replace("lr: 5.0e-4", "lr: 2.0e-4")
@@ -139,6 +143,7 @@ def test_each_preset_is_a_packaged_training_setup(tmp_path):
     full = demo_config(data, tmp_path / "run", 60, "cpu", preset="full")
     assert (tiny.data.batch_size, tiny.data.num_workers) == (2, 0)  # the tiny benchmark has 4 training samples
     assert (full.data.batch_size, full.data.num_workers) == (16, 4)
+    assert (tiny.trainer.max_steps, full.trainer.max_steps) == (10, 20000)  # each preset's own recipe
     for c in (tiny, full):
         assert c.optim.lr == 5e-4 and c.trainer.devices == 1 and c.trainer.auto_mask_warmup_steps == 150
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
@@ -160,10 +165,10 @@ def test_pick_oncoming_prefers_big_cars_and_spreads_frames():
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    """One tiny demo: 7-frame test sequence, one training step, everything else real."""
+    """One tiny demo: 7-frame test sequence, four training steps (two epochs), no time cap, everything else
+    real."""
     out = tmp_path_factory.mktemp("demo")
-    options = DemoOptions(out=out, minutes=1, synth=_tiny(), max_steps=1, overrides=TINY_OVERRIDES,
-                          progress=False, grid_rows=2)
+    options = DemoOptions(out=out, synth=_tiny(), steps=4, overrides=TINY_OVERRIDES, progress=False, grid_rows=2)
     lines: list[str] = []
     result = run_demo(options, printer=lines.append)
     return SimpleNamespace(out=out, options=options, result=result, lines=lines)
@@ -185,7 +190,21 @@ def test_demo_writes_every_artefact(demo_run):
         assert im.width > 300 and im.height > 100
     config = yaml.safe_load((out / "train" / "config.yaml").read_text())
     assert config["trainer"]["devices"] == 1 and config["data"]["width"] == 64
-    assert demo_run.result.training.global_step == 1
+    assert demo_run.result.training.global_step == 4
+
+
+def test_demo_trains_exactly_the_steps_it_is_given(demo_run):
+    """--steps 4: four optimiser steps, stopped by its steps (not the clock), and no headline about a cap."""
+    rows = [json.loads(s) for s in (demo_run.out / "train" / "metrics.jsonl").read_text().splitlines()]
+    assert max(r["step"] for r in rows) == 4
+    training = json.loads((demo_run.out / "metrics.json").read_text())["training"]
+    assert (training["global_step"], training["steps_planned"], training["stop_reason"]) == (4, 4, "steps")
+    assert training["time_cap_minutes"] is None and demo_run.result.headline is None
+    assert yaml.safe_load((demo_run.out / "train" / "config.yaml").read_text())["trainer"]["max_time"] == ""
+    assert any("[2/5] training 4 steps on cpu" in line for line in demo_run.lines)
+    assert any(line.strip() == "stopped at step 4 of 4: its steps" for line in demo_run.lines)
+    md = (demo_run.out / "report.md").read_text()
+    assert "time cap" not in md and "(4 of 4 steps)" in md
 
 
 def test_demo_metrics_parse_and_agree_with_the_evaluation(demo_run):
@@ -259,7 +278,7 @@ def test_interrupted_training_leaves_no_report_and_resumes(demo_run, monkeypatch
     from dipe.apps.pipeline.presets import demo_config
     from dipe.config import save_config
 
-    config = demo_config(out / "data", out / "train", 48, "cpu", 0, 2, False, TINY_OVERRIDES)
+    config = demo_config(out / "data", out / "train", 60, "cpu", 0, 2, False, TINY_OVERRIDES)
     save_config(config, out / "train" / "config.yaml")
     calls.clear()
     with pytest.raises(KeyboardInterrupt):
@@ -308,7 +327,7 @@ def test_demo_reports_what_the_masks_remove_per_motion_class(demo_run):
 
     m = json.loads((demo_run.out / "metrics.json").read_text())["mask_diagnostics"]
     assert m["targets"] == 5  # the tiny test sequence of 7 frames: 5 targets with both neighbours (< 40)
-    assert m["step"] == 1 and m["trained"]["samples"] == 5 and m["oracle"]["samples"] == 5
+    assert m["step"] == 4 and m["trained"]["samples"] == 5 and m["oracle"]["samples"] == 5
     md = (demo_run.out / "report.md").read_text()
     section = _md_section(md, "What the masks remove, per motion class")
     assert "5 evenly spaced test targets" in section and "Oracle" in section and "within 25%" in section
@@ -344,3 +363,122 @@ def test_demo_reports_what_the_masks_remove_per_motion_class(demo_run):
     assert "What the masks remove, per motion class" in (demo_run.out / "report.html").read_text()
     assert m["oracle"]["masks"]["final"]["all"]["all"]["pixels"] == 5 * 64 * 128  # native size for the oracle
     assert m["trained"]["masks"]["final"]["all"]["all"]["pixels"] == 5 * 64 * 64  # the training size
+
+
+# --- a demo defined by its steps; --minutes is only a cap (issue #20) ---
+
+
+def test_help_documents_steps_and_minutes(capsys):
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--steps STEPS optimiser steps to train (default: the preset's recipe, trainer.max_steps" in text
+    assert "--minutes MINUTES an optional time cap on training in minutes" in text and "(default: none;" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--steps", "0"], "--steps must be a positive number of optimiser steps, got '0'"),
+        (["--steps", "-3"], "--steps must be a positive number of optimiser steps, got '-3'"),
+        (["--steps", "many"], "--steps must be a positive number of optimiser steps, got 'many'"),
+        (["--minutes", "-1"], "--minutes must be a positive number of minutes, got -1.0"),
+        (["--minutes", "nan"], "--minutes must be a positive number of minutes, got nan"),
+        (["--minutes", "inf"], "--minutes must be a positive number of minutes, got inf"),
+    ],
+)
+def test_bad_steps_or_minutes_are_one_line_before_any_work(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    assert main(["demo", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"dipe demo: error: {message}\n"
+    assert not out.exists()
+
+
+def test_cli_passes_steps_and_the_optional_cap(monkeypatch, tmp_path, capsys):
+    import dipe.apps.demo as demo
+
+    seen = []
+
+    def fake(options, printer=print, command="dipe demo"):
+        seen.append(options)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(demo, "run_demo", fake)
+    main(["demo", "--preset", "tiny", "--steps", "4", "--out", str(tmp_path)])
+    main(["demo", "--minutes", "2.5", "--out", str(tmp_path)])
+    main(["demo", "--max-steps", "3", "--out", str(tmp_path)])  # the older spelling still works
+    assert [(o.steps, o.minutes) for o in seen] == [(4, None), (None, 2.5), (3, None)]
+    assert DemoOptions(max_steps=5).steps == 5 and DemoOptions().minutes is None
+
+
+def _outcome(**kw):
+    from dipe.apps.pipeline.train import TrainingOutcome
+
+    base = {"checkpoint": Path("x"), "global_step": 7, "epoch": 3, "wall_s": 12.0, "status": "trained",
+            "stop_reason": "time", "steps_planned": 400, "seconds_per_step": 0.5, "first_step_s": 3.0}
+    return TrainingOutcome(**{**base, **kw})
+
+
+def test_stop_headline_by_hand():
+    """Numbers worked out by hand: 400 steps at 0.5 s/step = 200 s = 3.3 min; from one step of 3 s, 20 min."""
+    from dipe.apps.pipeline.demo_report import stop_headline
+
+    assert stop_headline(_outcome(), 0.2, 400) == (
+        "Stopped by the time cap at step 7 of 400 (--minutes 0.2): the result is under-trained; the full run takes "
+        "about 3.3 min on this machine at the measured 0.5 s/step. Run without --minutes for the recipe's result."
+    )
+    one = stop_headline(_outcome(global_step=1, seconds_per_step=float("nan")), 0.2, 400)
+    assert "at step 1 of 400" in one and "up to about 20 min on this machine (only one step was measured" in one
+    none = stop_headline(_outcome(global_step=0, seconds_per_step=float("nan"), first_step_s=float("nan")), 0.01, 400)
+    assert none.startswith("No training step finished within the time cap (--minutes 0.01)") and "400 steps" in none
+    assert stop_headline(_outcome(stop_reason="steps", global_step=400), None, 400) is None
+
+
+@pytest.fixture(scope="module")
+def capped_run(demo_run, tmp_path_factory):
+    """``dipe demo --preset tiny --steps 400 --minutes 0.2`` on the fixture's benchmark: the cap stops it."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("capped")
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        rc = main(["demo", "--preset", "tiny", "--steps", "400", "--minutes", "0.2", "--out", str(out),
+                   "--data", str(demo_run.out / "data"), "--no-progress", "--eval-max-images", "3"])
+    return SimpleNamespace(out=out, rc=rc, stdout=stdout.getvalue())
+
+
+def test_a_capped_run_says_so_in_the_headline_and_the_last_line(capped_run):
+    assert capped_run.rc == 0
+    m = json.loads((capped_run.out / "metrics.json").read_text())
+    t = m["training"]
+    step = t["global_step"]
+    assert t["stop_reason"] == "time" and 1 <= step < 400 and t["steps_planned"] == 400
+    assert t["time_cap_minutes"] == 0.2
+    headline = f"Stopped by the time cap at step {step} of 400 (--minutes 0.2): the result is under-trained"
+    speed = "at the measured" if step >= 2 else "only one step was measured"
+    md = (capped_run.out / "report.md").read_text().splitlines()
+    assert md[0].startswith("# dipe demo") and md[2].startswith(f"**{headline}; the full run takes ")  # the top
+    assert speed in md[2] and m["headline"] in md[2]
+    assert headline in (capped_run.out / "report.html").read_text()
+    last = capped_run.stdout.rstrip().splitlines()[-1]
+    assert last.startswith(f"dipe demo: {headline}") and speed in last
+    assert f"stopped by the time cap of 12 s at step {step} of 400: under-trained" in capped_run.stdout
+
+
+def test_a_cap_shorter_than_the_first_step_writes_a_report_that_no_step_finished(demo_run, tmp_path, capsys):
+    """0.0001 min (6 ms) is over before the set-up is: no step, nothing evaluated, a complete report, exit 1."""
+    out = tmp_path / "out"
+    rc = main(["demo", "--preset", "tiny", "--steps", "400", "--minutes", "0.0001", "--out", str(out),
+               "--data", str(demo_run.out / "data"), "--no-progress"])
+    assert rc == 1
+    printed = capsys.readouterr().out.rstrip().splitlines()
+    assert printed[-1].startswith("dipe demo: No training step finished within the time cap (--minutes 0.0001)")
+    md = (out / "report.md").read_text()
+    assert "**No training step finished within the time cap (--minutes 0.0001): nothing was trained" in md
+    assert "0 of 400 steps" in md and broken_links(out / "report.html") == []
+    m = json.loads((out / "metrics.json").read_text())
+    assert (m["training"]["global_step"], m["training"]["stop_reason"]) == (0, "time")
+    assert "depth" not in m and not (out / "eval").exists()
+    assert not (out / "train" / "dipe_stage_done.json").exists()  # not a finished run: a rerun tries again

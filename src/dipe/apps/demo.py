@@ -1,5 +1,6 @@
-"""``dipe demo``: generate a small synthetic driving benchmark, train DiPE on it for a few minutes,
-evaluate depth and ego-motion on held-out sequences and write a report with pictures.
+"""``dipe demo``: generate a small synthetic driving benchmark, train DiPE on it for the recipe's number
+of steps (the preset's ``trainer.max_steps``), evaluate depth and ego-motion on held-out sequences and
+write a report with pictures.
 
 Everything is real: the frames are rendered, the networks are trained from the photometric error
 alone (no depth or pose supervision), and the test sequences are never seen in training.
@@ -16,6 +17,11 @@ The run folder (``--out``)::
 A rerun resumes an unfinished training of the same configuration (Ctrl-C, then run again) and
 restarts one with a different configuration. The report files are removed at the start and written
 last, atomically, so a report on disk is always the report of a finished run.
+
+``minutes`` is an optional time cap on training (set-up included; data and evaluation are extra). A run
+it stops short is under-trained, and the report's headline and the console's last lines say so, with
+how long the full run takes at the measured speed. A cap shorter than the set-up and first step leaves
+nothing to evaluate: the report then says that no step finished (and ``dipe demo`` exits with 1).
 """
 
 from __future__ import annotations
@@ -27,9 +33,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dipe.apps.pipeline.checks import check_budget, check_writable_folder
+from dipe.apps.pipeline.checks import check_cap, check_steps, check_writable_folder
 from dipe.apps.pipeline.data import prepare_data
-from dipe.apps.pipeline.demo_report import build_report, depth_table, diagnostics_section, write_figures
+from dipe.apps.pipeline.demo_report import (
+    build_report,
+    depth_table,
+    diagnostics_section,
+    no_step_report,
+    stop_headline,
+    write_figures,
+)
 from dipe.apps.pipeline.diagnostics import (
     MAX_TARGETS,
     checkpoint_diagnostics,
@@ -44,9 +57,8 @@ from dipe.evaluation.report import write_json
 from dipe.system import describe_machine
 from dipe.training.device import resolve_device
 
-__all__ = ["DEFAULT_MINUTES", "DEFAULT_OUT", "DemoOptions", "DemoResult", "reserve_seconds", "run_demo"]
+__all__ = ["DEFAULT_OUT", "DemoOptions", "DemoResult", "run_demo"]
 
-DEFAULT_MINUTES = 10.0
 DEFAULT_OUT = "runs/demo"
 REPORT_FILES = ("report.html", "report.md", "metrics.json")
 
@@ -59,25 +71,27 @@ class DemoOptions:
 
     Attributes:
         out: run folder. data: the synthetic benchmark (default ``out/data``).
-        minutes: wall-clock budget for training plus evaluation (data generation is set-up, extra).
+        steps: optimiser steps to train (default None: the preset's ``trainer.max_steps``, the recipe).
+        minutes: an optional time cap on training in minutes (default None: no cap).
         device: ``auto``, ``cpu`` or ``cuda``. seed: training seed.
         preset: ``tiny``, ``demo`` or ``full``: the packaged training set-up (``configs/demo*.yaml``) and,
             unless ``synth`` is given, the benchmark to generate.
         synth: the benchmark to generate when ``data`` has none (default: the preset's).
-        max_steps: stop training after this many steps (tests); -1: only the time budget.
+        max_steps: the older spelling of ``steps`` (> 0 sets it; -1: not given).
         eval_max_images: evaluate depth on this many evenly spaced test frames (0: all).
         overrides: dotted config overrides applied last (``{"data.batch_size": 4}``).
         grid_rows: frames in the picture grid.
     """
 
     out: Path = Path(DEFAULT_OUT)
-    minutes: float = DEFAULT_MINUTES
+    minutes: float | None = None
     data: Path | None = None
     device: str = "auto"
     seed: int = 0
     preset: str = "demo"
     synth: Any = None
     max_steps: int = -1
+    steps: int | None = None
     eval_max_images: int = 0
     overrides: dict[str, Any] = field(default_factory=dict)
     grid_rows: int = 4
@@ -86,20 +100,29 @@ class DemoOptions:
     def __post_init__(self) -> None:
         self.out = Path(self.out)
         self.data = None if self.data is None else Path(self.data)
+        if self.steps is None and self.max_steps > 0:
+            self.steps = self.max_steps
 
 
 @dataclass
 class DemoResult:
-    """Where the report is and what it says."""
+    """Where the report is and what it says. ``evaluation`` is None when no training step finished
+    within the time cap; ``headline`` is the report's first sentence about that (None for a run that
+    trained its steps)."""
 
     out: Path
     report_html: Path
     report_md: Path
     metrics: Path
-    evaluation: RunEvaluation
+    evaluation: RunEvaluation | None
     training: TrainingOutcome
     timings: dict[str, float]
     table_markdown: str
+    headline: str | None = None
+
+    @property
+    def trained(self) -> bool:
+        return self.evaluation is not None
 
     @property
     def abs_rel(self) -> float:
@@ -110,20 +133,16 @@ class DemoResult:
         return float(self.evaluation.reference["all"]["abs_rel"])
 
 
-def reserve_seconds(budget_s: float) -> float:
-    """What the budget keeps for evaluation and the report: 10%, between 20 s and 90 s, never more than
-    a fifth of the budget."""
-    return min(max(0.1 * budget_s, 20.0), 90.0, 0.2 * budget_s)
-
-
 def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dipe demo") -> DemoResult:
-    """The whole demo: checks, data, training within the budget, evaluation, report."""
+    """The whole demo: checks, data, training for the recipe's steps (within the cap, if any),
+    evaluation, report."""
     from dipe import __version__
     from dipe.report import write_report
     from dipe.report.document import table_markdown
     from dipe.synth import SynthConfig
 
-    budget_s = check_budget(options.minutes)
+    cap_s = check_cap(options.minutes)
+    steps = -1 if options.steps is None else check_steps(options.steps)
     device = resolve_device(options.device)
     out = check_writable_folder(options.out)
     explicit = options.data is not None
@@ -143,22 +162,53 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     data_root, generated = prepare_data(data_dir, synth, explicit, options.progress, printer)
     timings["data_s"] = time.perf_counter() - t0
 
-    train_s = budget_s - reserve_seconds(budget_s)
     config = demo_config(
         data_root,
         out / "train",
-        train_s,
+        cap_s,
         device,
         options.seed,
-        options.max_steps,
+        steps,
         options.progress,
         options.overrides,
         preset=options.preset,
     )
-    printer(f"[2/5] training for up to {train_s / 60:.1f} min on {device} ({config.trainer.precision})")
+    cap = f", capped at {options.minutes:g} min (--minutes)" if cap_s is not None else ""
+    planned = f"{config.trainer.max_steps} steps" if config.trainer.max_steps > 0 else "until its last epoch"
+    printer(f"[2/5] training {planned} on {device} ({config.trainer.precision}){cap}")
     t0 = time.perf_counter()
     training = train_stage(config, printer)
     timings["train_s"] = time.perf_counter() - t0
+    bits = {
+        "timings": timings,
+        "machine": describe_machine(),
+        "command": command,
+        "version": __version__,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "minutes": options.minutes,
+    }
+    training_numbers = {
+        "global_step": training.global_step,
+        "steps_planned": training.steps_planned or config.trainer.max_steps,
+        "stop_reason": training.stop_reason,
+        "seconds_per_step": training.seconds_per_step,
+        "first_step_s": training.first_step_s,
+        "time_cap_minutes": options.minutes,
+        "epoch": training.epoch,
+        "status": training.status,
+        "pretrained": training.pretrained,
+        "precision": config.trainer.precision,
+        "device": device,
+        "data_generated": generated,
+    }
+    headline = stop_headline(training, options.minutes, config.trainer.max_steps)
+    if training.global_step == 0:  # the cap left nothing to evaluate: say so, in a complete report
+        printer("[3/5] evaluation: skipped, no training step finished within the time cap")
+        printer("[5/5] report")
+        write_json(out / "metrics.json", {"training": training_numbers, "timings_s": timings,
+                                          "machine": bits["machine"], "headline": headline})
+        md, html = write_report(no_step_report(bits, training, config, headline), out)
+        return DemoResult(out, html, md, out / "metrics.json", None, training, timings, "", headline)
 
     printer("[3/5] evaluation on the test sequences")
     t0 = time.perf_counter()
@@ -195,26 +245,11 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
 
     printer("[5/5] report")
     figs = write_figures(out, config.run_dir, evaluation)
-    bits = {
-        "timings": timings,
-        "machine": describe_machine(),
-        "command": command,
-        "version": __version__,
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-    }
-    report = build_report(bits, evaluation, training, figs, config, diag_section)
+    report = build_report(bits, evaluation, training, figs, config, diag_section, headline)
     summary = {
+        **({"headline": headline} if headline else {}),
         **evaluation.summary(),
-        "training": {
-            "global_step": training.global_step,
-            "epoch": training.epoch,
-            "status": training.status,
-            "pretrained": training.pretrained,
-            "precision": config.trainer.precision,
-            "device": device,
-            "budget_minutes": float(options.minutes),
-            "data_generated": generated,
-        },
+        "training": training_numbers,
         "mask_diagnostics": diag_numbers,
         "timings_s": timings,
         "machine": bits["machine"],
@@ -223,4 +258,4 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     write_json(out / "metrics.json", summary)
     md, html = write_report(report, out)
     table = table_markdown(depth_table(evaluation))
-    return DemoResult(out, html, md, out / "metrics.json", evaluation, training, timings, table)
+    return DemoResult(out, html, md, out / "metrics.json", evaluation, training, timings, table, headline)

@@ -1,4 +1,4 @@
-"""``dipe demo``: the whole method in one command (data, training within a budget, evaluation, report)."""
+"""``dipe demo``: the whole method in one command (data, training for the recipe's steps, evaluation, report)."""
 
 from __future__ import annotations
 
@@ -11,27 +11,37 @@ from dipe.cli.overrides import accept_overrides, overrides_of
 
 
 def register(subparsers) -> None:
-    from dipe.apps.demo import DEFAULT_MINUTES, DEFAULT_OUT
+    from dipe.apps.demo import DEFAULT_OUT
 
     p = subparsers.add_parser(
         "demo",
-        help="train DiPE on a synthetic benchmark for a few minutes and write a report",
-        description="Generate (or reuse) the demo synthetic benchmark, train DiPE within --minutes, evaluate "
-        "depth and ego-motion on held-out sequences and write report.html / report.md in --out. "
-        "Run it again after Ctrl-C to resume. The training set-up is the packaged configs/demo.yaml; change it "
-        "with dotted overrides (--optim.lr 1e-4).",
+        help="train DiPE on a synthetic benchmark for a fixed number of steps and write a report",
+        description="Generate (or reuse) the demo synthetic benchmark, train DiPE for the recipe's number of "
+        "steps (the preset's trainer.max_steps, so every machine gets the same numbers), evaluate depth and "
+        "ego-motion on held-out sequences and write report.html / report.md in --out. After the first steps it "
+        "prints the measured speed and the expected end. Run it again after Ctrl-C to resume. The training "
+        "set-up is the packaged configs/demo.yaml; change it with dotted overrides (--optim.lr 1e-4).",
+        epilog="Exit status: 0 when the report is written (also for a run --minutes stopped short: its report "
+        "and last lines say so); 1 when --minutes stopped training before its first step (the report, written, "
+        "says that no step finished); 2 for a bad argument.",
     )
     p.add_argument("--out", type=Path, default=Path(DEFAULT_OUT), help=f"run folder (default {DEFAULT_OUT})")
     p.add_argument(
+        "--steps",
+        default=None,
+        help="optimiser steps to train (default: the preset's recipe, trainer.max_steps of configs/demo.yaml, "
+        "demo_tiny.yaml or demo_full.yaml)",
+    )
+    p.add_argument(
         "--minutes",
         type=float,
-        default=DEFAULT_MINUTES,
-        help=f"budget for training and evaluation in minutes (default {DEFAULT_MINUTES:g}; data generation is extra)",
+        default=None,
+        help="an optional time cap on training in minutes, set-up included (default: none; data generation and "
+        "evaluation are extra). A run it stops short is under-trained: the report's headline and the last "
+        "lines say so, with how long the full run takes at the measured speed",
     )
     p.add_argument("--data", type=Path, default=None, help="synthetic benchmark folder (default OUT/data)")
-    p.add_argument(
-        "--max-steps", type=int, default=-1, help="also stop training after this many steps (default: only --minutes)"
-    )
+    p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)  # the older spelling of --steps
     add_run_options(p)
     p.set_defaults(func=_run)
 
@@ -63,17 +73,20 @@ def add_run_options(p: argparse.ArgumentParser, seed: bool = True) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from dipe.apps.demo import DemoOptions, run_demo
-    from dipe.apps.pipeline.checks import check_budget
+    from dipe.apps.pipeline.checks import check_cap, check_steps
 
-    check_budget(args.minutes)  # before anything is imported or created
+    check_cap(args.minutes)  # before anything is imported or created
+    steps = check_steps(args.steps) if args.steps is not None else None
+    if steps is None and args.max_steps != -1:
+        steps = check_steps(args.max_steps)
     options = DemoOptions(
         out=args.out,
         minutes=args.minutes,
+        steps=steps,
         data=args.data,
         device=args.device,
         seed=args.seed,
         preset=args.preset,
-        max_steps=args.max_steps,
         eval_max_images=args.eval_max_images,
         progress=not args.no_progress,
         overrides=overrides_of(args),
@@ -83,6 +96,10 @@ def _run(args: argparse.Namespace) -> int:
     )
     result = run_demo(options, command=command.strip())
     print()
+    if not result.trained:
+        print(f"report: {result.report_html.resolve()}")
+        print(f"dipe demo: {result.headline}")
+        return 1
     print(result.table_markdown)
     ref, got = result.reference_abs_rel, result.abs_rel
     change = (ref - got) / ref
@@ -90,4 +107,6 @@ def _run(args: argparse.Namespace) -> int:
     print(f"AbsRel {got:.3f} vs {ref:.3f} for the row-prior reference: {abs(change):.0%} {word}.")
     print(f"report: {result.report_html.resolve()}")
     print(f"        {result.report_md.resolve()}")
+    if result.headline:  # the last line: a capped run is not the recipe's result
+        print(f"dipe demo: {result.headline}")
     return 0

@@ -6,8 +6,9 @@
 #
 # Set by the command, not here: data.root (the benchmark), data.height/width (half the benchmark's
 # resolution, multiples of 32: the demo preset's 320x96 frames train at 160x64, see
-# dipe.apps.pipeline.presets.network_size), trainer.max_time (the budget), trainer.max_steps,
-# trainer.accelerator and trainer.precision (dipe.training.device), trainer.seed, trainer.progress_bar.
+# dipe.apps.pipeline.presets.network_size), trainer.max_time (the optional cap, --minutes; none by
+# default), trainer.accelerator and trainer.precision (dipe.training.device), trainer.seed,
+# trainer.progress_bar. trainer.max_steps is the recipe (below); `dipe demo --steps N` overrides it.
 # Compare configs/synth_demo.yaml: the same benchmark for `dipe train`, at its full 320x96, by epochs.
 name: demo
 data:
@@ -28,7 +29,11 @@ optim:
   lr: 5.0e-4
   milestones: [10000]
 trainer:
-  max_epochs: 10000
+  # The recipe: the demo trains exactly this many steps, so it gives the same numbers on every machine up
+  # to float rounding (the clock only caps it when --minutes is given). PLACEHOLDER: the number is chosen by
+  # measurement, together with the resolution and batch above (issue #20).
+  max_steps: 1000
+  max_epochs: 10000  # the steps decide, not the epochs
   devices: 1
   checkpoint_every_n_steps: 0
   # Each checkpoint is hundreds of MB (weights and Adam moments): the demo keeps the last one only.

@@ -8,3 +8,6 @@ data:
   val_batch_size: 16
   num_workers: 4
   val_max_samples: 64
+trainer:
+  # The full recipe (a GPU run). PLACEHOLDER, like demo.yaml's: the number is chosen by measurement (issue #20).
+  max_steps: 20000

@@ -8,5 +8,7 @@ data:
   val_batch_size: 2
   num_workers: 0
   val_max_samples: 2
+trainer:
+  max_steps: 10  # the tiny recipe: enough to run every stage (2 steps an epoch), not to learn anything
 log:
   histogram_samples: 2

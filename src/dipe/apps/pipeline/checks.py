@@ -9,7 +9,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["check_budget", "check_steps", "check_writable_folder", "parse_seeds"]
+__all__ = ["check_budget", "check_cap", "check_steps", "check_writable_folder", "parse_seeds"]
 
 
 def check_budget(minutes: float) -> float:
@@ -21,6 +21,11 @@ def check_budget(minutes: float) -> float:
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"--minutes must be a positive number of minutes, got {minutes!r}")
     return value * 60.0
+
+
+def check_cap(minutes: float | None) -> float | None:
+    """An optional time cap: None -> None (no cap), else :func:`check_budget` (minutes -> seconds)."""
+    return None if minutes is None else check_budget(minutes)
 
 
 def check_steps(steps: int | str) -> int:

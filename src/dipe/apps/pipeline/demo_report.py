@@ -8,6 +8,7 @@ from typing import Any
 
 from dipe.apps.pipeline.diagnostics_tables import mask_class_table, mask_depth_table
 from dipe.evaluation.metrics import DEPTH_METRICS
+from dipe.training.progress import full_run_estimate
 
 __all__ = [
     "CLASS_LABELS",
@@ -15,7 +16,9 @@ __all__ = [
     "build_report",
     "depth_table",
     "diagnostics_section",
+    "no_step_report",
     "pose_table",
+    "stop_headline",
     "write_figures",
 ]
 
@@ -29,6 +32,27 @@ METRIC_LABELS = {
     "a3": "δ<1.25³",
 }
 CLASS_LABELS = {"static": "static scene", "same_direction": "cars, same direction", "oncoming": "oncoming cars"}
+
+
+def stop_headline(training: Any, minutes: float | None, steps: int) -> str | None:
+    """The report's first sentence and the console's last line when the time cap cut the run short
+    (``training``: a :class:`~dipe.apps.pipeline.train.TrainingOutcome`; ``steps``: the recipe's steps);
+    None for a run that trained its steps."""
+    if not training.stopped_by_time_cap:
+        return None
+    cap = f"--minutes {minutes:g}" if minutes is not None else "trainer.max_time"
+    planned = training.steps_planned or steps
+    if training.global_step == 0:
+        return (
+            f"No training step finished within the time cap ({cap}): nothing was trained or evaluated, and this "
+            f"machine's speed was not measured. The recipe is {planned} steps; run without --minutes, or with a "
+            "longer cap."
+        )
+    full = full_run_estimate(planned, training.seconds_per_step, training.first_step_s)
+    return (
+        f"Stopped by the time cap at step {training.global_step} of {planned} ({cap}): the result is "
+        f"under-trained; {full}. Run without --minutes for the recipe's result."
+    )
 
 
 def depth_table(evaluation: Any, label: str = "DiPE (this run)") -> Any:
@@ -115,6 +139,37 @@ def pose_table(evaluation: Any) -> Any:
     )
 
 
+def _steps_note(training: Any, config: Any) -> str:
+    planned = training.steps_planned or config.trainer.max_steps
+    capped = ", stopped by the time cap" if training.stopped_by_time_cap else ""
+    return f"{training.global_step} of {planned} steps{capped}"
+
+
+def no_step_report(result_bits: dict[str, Any], training: Any, config: Any, headline: str | None) -> Any:
+    """The report of a run the time cap stopped before its first step: the headline and how it was made,
+    nothing evaluated."""
+    from dipe.report import Report, Section, Table
+
+    timings = result_bits["timings"]
+    return Report(
+        "dipe demo: depth and ego-motion learnt from video",
+        f"**{headline or 'No training step finished.'}**",
+        [
+            Section(
+                "How this run was made",
+                [
+                    Table(["stage", "wall time (s)"], [[k.replace("_s", ""), v] for k, v in timings.items()], digits=1),
+                    f"Machine: {result_bits['machine']}. Training set-up: {config.name} "
+                    f"({config.data.width}x{config.data.height}, batch {config.data.batch_size}, "
+                    f"{_steps_note(training, config)}); files in `train/`.",
+                    f"Reproduce: `{result_bits['command']}`",
+                ],
+            )
+        ],
+        footer=f"Written by dipe {result_bits['version']} on {result_bits['date']}.",
+    )
+
+
 def write_figures(out: Path, train_dir: Path, evaluation: Any) -> dict[str, str]:
     """Write the report's pictures into ``out/figures``; returns name -> path relative to ``out``."""
     from dipe.report import figures
@@ -155,10 +210,12 @@ def build_report(
     figs: dict[str, str],
     config: Any,
     diagnostics: Any = None,
+    headline: str | None = None,
 ) -> Any:
     """The demo's report: verdict, depth table, mask pictures, error histograms, curves, ego-motion and
     how the run was made (``result_bits``: timings, machine, command, version, date; ``diagnostics``: an
-    optional section from :func:`diagnostics_section`)."""
+    optional section from :func:`diagnostics_section`; ``headline``: :func:`stop_headline`, which then
+    opens the report)."""
     from dipe.report import Figure, Report, Section
 
     ref = evaluation.reference["all"]["abs_rel"]
@@ -175,11 +232,14 @@ def build_report(
         pretrained = f"initialised from the checkpoint {training.pretrained.split(':', 1)[1]}"
     else:
         pretrained = f"initialised from ImageNet weights ({training.pretrained})"
+    steps = f"{training.global_step} step{'' if training.global_step == 1 else 's'}"
     lead = (
-        f"DiPE trained for {t['train_s'] / 60:.1f} min ({training.global_step} steps, batch "
+        f"DiPE trained for {t['train_s'] / 60:.1f} min ({steps}, batch "
         f"{config.data.batch_size}, {config.data.width}x{config.data.height}) on "
         f"{result_bits['machine']}, from video alone, and evaluated on held-out test sequences. " + verdict
     )
+    if headline:
+        lead = f"**{headline}** {lead}"
     sections = []
     blocks: list[Any] = [
         "Depth is scored per image after median scaling (monocular depth has no scale), Garg crop, "
@@ -268,7 +328,8 @@ def build_report(
                     else ""
                 )
                 + f". Optimiser Adam, lr {config.optim.lr:g}. Precision "
-                f"{config.trainer.precision}. Training {training.status}; files in `train/`, evaluation outputs in "
+                f"{config.trainer.precision}. Training {training.status} ({_steps_note(training, config)}); "
+                "files in `train/`, evaluation outputs in "
                 "`eval/`, "
                 "all numbers in `metrics.json`.",
                 f"Reproduce: `{result_bits['command']}`",

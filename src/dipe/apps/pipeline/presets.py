@@ -3,7 +3,8 @@
 ``configs/demo.yaml`` is the demo's training set-up; ``configs/ablation_<name>.yaml`` (and
 ``monodepth2.yaml``) are the ablation's variants, whose ``objective`` section is the variant and whose
 first line ``# variant: ...`` describes it. Nothing here restates what those files say: the code adds
-only what a command decides (data folder, network size, budget, device, seed).
+only what a command decides (data folder, network size, time cap, device, seed). The number of steps is
+the preset's ``trainer.max_steps`` (the recipe) unless a command is told otherwise.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ __all__ = [
     "load_variants",
     "network_size",
     "parse_variants",
+    "time_cap",
 ]
 
 DEMO_PRESET = "demo"
@@ -50,10 +52,15 @@ def network_size(width: int, height: int) -> tuple[int, int]:
     return max(64, (width // 2) // 32 * 32), max(64, (height // 2) // 32 * 32)
 
 
+def time_cap(seconds: float | None) -> str:
+    """A time cap in seconds as the value of ``trainer.max_time`` (``""``: no cap)."""
+    return "" if seconds is None else f"{float(seconds):.6g}"
+
+
 def demo_config(
     data_root: Path,
     run_dir: Path,
-    train_seconds: float,
+    train_seconds: float | None,
     device: str,
     seed: int = 0,
     max_steps: int = -1,
@@ -64,7 +71,8 @@ def demo_config(
 ):
     """The :class:`~dipe.config.RunConfig` of the demo's training: the packaged set-up of ``preset``
     (``configs/demo.yaml``, ``demo_tiny.yaml`` or ``demo_full.yaml``), the network at
-    :func:`network_size` of the benchmark, the budget as ``trainer.max_time``; ``overrides`` (dotted
+    :func:`network_size` of the benchmark, ``train_seconds`` as the time cap ``trainer.max_time`` (None:
+    no cap), ``max_steps`` as ``trainer.max_steps`` (-1: the preset's, the recipe); ``overrides`` (dotted
     keys) last."""
     from dipe.config import load_config
     from dipe.training.device import pick_precision
@@ -78,8 +86,8 @@ def demo_config(
         "data.root": str(data_root),
         "data.height": height,
         "data.width": width,
-        "trainer.max_time": f"{max(1.0, train_seconds):.0f}",
-        "trainer.max_steps": int(max_steps),
+        "trainer.max_time": time_cap(train_seconds),
+        **({"trainer.max_steps": int(max_steps)} if max_steps > 0 else {}),
         "trainer.accelerator": device,
         "trainer.precision": pick_precision(device),
         "trainer.seed": int(seed),

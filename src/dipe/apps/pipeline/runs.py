@@ -12,7 +12,7 @@ from typing import Any
 
 from dipe.apps.pipeline.checks import check_budget
 from dipe.apps.pipeline.data import prepare_data
-from dipe.apps.pipeline.presets import Variant, demo_config
+from dipe.apps.pipeline.presets import Variant, demo_config, time_cap
 from dipe.apps.pipeline.train import settings_fingerprint
 from dipe.evaluation.report import write_json
 
@@ -51,7 +51,7 @@ def run_settings(options: Any, data_root: Path, device: str, variant: Variant, s
         "name": name,
         "out": str(run_dir),
         "data.root": str(data_root),
-        "trainer.max_time": f"{max(1.0, check_budget(options.minutes)):.0f}",
+        "trainer.max_time": time_cap(check_budget(options.minutes)),
         "trainer.accelerator": device,
         "trainer.devices": 1,
         **options.overrides,

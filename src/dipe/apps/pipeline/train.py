@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -25,7 +26,12 @@ Printer = Callable[[str], None]
 
 @dataclass
 class TrainingOutcome:
-    """How the training stage ended: the checkpoint to evaluate and what was done to get it."""
+    """How the training stage ended: the checkpoint to evaluate and what was done to get it.
+
+    ``stop_reason``: why training stopped (:mod:`dipe.training.progress`: ``"steps"``, ``"epochs"``,
+    ``"time"`` for the time cap); ``steps_planned``: the steps the config asks for; ``seconds_per_step``:
+    the measured wall time per step after the first (NaN: too few steps); ``time_cap_s``: the cap (None:
+    none). A run the cap stopped before its first step has ``global_step`` 0 and nothing to evaluate."""
 
     checkpoint: Path
     global_step: int
@@ -33,6 +39,26 @@ class TrainingOutcome:
     wall_s: float  # of this call (0 when a finished run was reused)
     status: str  # "trained", "resumed", "reused"
     pretrained: str = "scratch"
+    stop_reason: str = ""
+    steps_planned: int = 0
+    seconds_per_step: float = math.nan
+    time_cap_s: float | None = None
+    first_step_s: float = math.nan
+
+    @property
+    def stopped_by_time_cap(self) -> bool:
+        from dipe.training.progress import STOP_TIME
+
+        return self.stop_reason == STOP_TIME
+
+    def stop_message(self) -> str:
+        """The library's sentence: ``stopped by the time cap ... at step K of N: under-trained; ...``."""
+        from dipe.training.progress import stop_message
+
+        return stop_message(
+            self.stop_reason, self.global_step, self.steps_planned, self.seconds_per_step, self.time_cap_s,
+            self.first_step_s,
+        )
 
 
 def settings_fingerprint(config: Any) -> str:
@@ -67,7 +93,9 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
     reusing a finished one, and starting afresh otherwise.
 
     A finished run is marked by ``dipe_stage_done.json``, written only after training returned
-    normally. Ctrl-C (which Lightning turns into ``SystemExit``) is raised as ``KeyboardInterrupt``.
+    normally with at least one step (a run the time cap stopped before its first step is not finished:
+    the same command tries again). Ctrl-C (which Lightning turns into ``SystemExit``) is raised as
+    ``KeyboardInterrupt``.
     """
     from dipe.training import run as run_module
 
@@ -78,6 +106,7 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
     if same and marker.is_file() and last.is_file():
         info = json.loads(marker.read_text())
         printer(f"train: reusing the finished run in {run_dir} (step {info.get('global_step')})")
+        spd, first = info.get("seconds_per_step"), info.get("first_step_s")
         return TrainingOutcome(
             last,
             int(info.get("global_step", 0)),
@@ -85,6 +114,11 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
             0.0,
             "reused",
             str(info.get("pretrained", "scratch")),
+            str(info.get("stop_reason", "")),
+            int(info.get("steps_planned", 0)),
+            math.nan if spd is None else float(spd),
+            info.get("time_cap_s"),
+            math.nan if first is None else float(first),
         )
     resume = None
     if same and last.is_file():
@@ -100,9 +134,24 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
     except SystemExit as exc:  # Lightning's answer to Ctrl-C
         raise KeyboardInterrupt(f"training interrupted; run the same command again to resume from {last}") from exc
     wall = time.perf_counter() - t0
+    pretrained = _pretrained_source(config)
+    outcome = TrainingOutcome(
+        last,
+        result.global_step,
+        result.epoch,
+        wall,
+        "resumed" if resume else "trained",
+        pretrained,
+        result.stop_reason,
+        result.steps_planned,
+        result.seconds_per_step,
+        result.time_cap_s,
+        result.first_step_s,
+    )
+    if result.global_step == 0:
+        return outcome  # nothing trained: no marker, and nothing for the caller to evaluate
     if not last.is_file():
         raise RuntimeError(f"training ended without writing {last}")
-    pretrained = _pretrained_source(config)
     atomic_write_text(
         marker,
         json.dumps(
@@ -112,11 +161,16 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
                 "wall_s": wall,
                 "pretrained": pretrained,
                 "fingerprint": settings_fingerprint(config),
+                "stop_reason": result.stop_reason,
+                "steps_planned": result.steps_planned,
+                "seconds_per_step": result.seconds_per_step if math.isfinite(result.seconds_per_step) else None,
+                "time_cap_s": result.time_cap_s,
+                "first_step_s": result.first_step_s if math.isfinite(result.first_step_s) else None,
             }
         )
         + "\n",
     )
-    return TrainingOutcome(last, result.global_step, result.epoch, wall, "resumed" if resume else "trained", pretrained)
+    return outcome
 
 
 def _pretrained_source(config: Any) -> str:
