@@ -3,6 +3,7 @@ and (slow) the command end to end: equal steps, seeds, resuming between seeds, -
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from types import SimpleNamespace
@@ -302,6 +303,30 @@ def test_a_run_stopped_before_its_steps_is_flagged_and_left_out_of_the_reading()
     assert rows["baseline"][9] == 50
 
 
+def test_a_run_stopped_by_the_time_cap_leads_the_report_with_how_long_a_full_run_takes():
+    """400 steps at the mean measured 0.5 s/step (0.4 and 0.6) = 200 s = 3.3 min."""
+    from dipe.apps.pipeline.ablation_report import capped_headline
+
+    results = [*_seeded("baseline", [0.30], [0.5], steps=400, target=400),
+               *_seeded("dipe", [0.10], [0.2], steps=31, target=400)]
+    results[0].seconds_per_step, results[1].seconds_per_step = 0.4, 0.6
+    headline = capped_headline(results, 5)
+    assert headline == (
+        "1 of 2 runs stopped by the time cap (--minutes 5 per run) before their steps (dipe seed 0 at step 31 of "
+        "400): under-trained, flagged in the table and left out of the reading; a run of 400 steps takes about "
+        "3.3 min on this machine at the measured 0.5 s/step."
+    )
+    header = {"seeds": [0], "steps": 400, "minutes": 5, "precision": "32", "device": "cpu", "machine": "box",
+              "command": "dipe ablate"}
+    assert ablation_report(results, {}, header).markdown().splitlines()[2].startswith(f"**{headline}** Variants")
+    results[1].global_step = 400
+    assert capped_headline(results, 5) is None
+    assert not ablation_report(results, {}, header).markdown().splitlines()[2].startswith("**")
+    # A stored record keeps the speed; NaN, written as null, reads back as NaN.
+    again = VariantResult.from_dict({**dataclasses.asdict(results[0]), "seconds_per_step": None})
+    assert np.isnan(again.seconds_per_step) and again.target_steps == 400
+
+
 @pytest.fixture(scope="module")
 def ablation(tmp_path_factory):
     """A tiny ablation of two variants, two steps, seed 0, with dipe's objective made slow on purpose."""
@@ -343,6 +368,9 @@ def test_ablation_trains_equal_steps_even_when_one_variant_is_slower(ablation):
     for v in data["variants"]:
         assert not v["stopped_early"] and v["peak_rss_mib"] > 100 and v["train_wall_s"] > 0
         assert 0 < v["depth"]["all"]["abs_rel"] < 5
+        assert v["stop_reason"] == "steps" and v["seconds_per_step"] > 0  # its steps, not the 5-minute cap
+    assert data["headline"] is None and ablation.result.headline is None
+    assert "time cap" not in ablation.result.markdown.read_text()
     assert data["variants"][0]["objective"]["outlier_mask"] is False
     assert data["variants"][1]["objective"]["outlier_mask"] is True
     from dipe.report import broken_links

@@ -23,6 +23,7 @@ from typing import Any
 from dipe.apps.pipeline.ablation_report import (
     ablation_report,
     abs_rel_bars,
+    capped_headline,
     diagnostics_summary,
     main_table,
     reading,
@@ -93,6 +94,7 @@ class AblationResult:
     html: Path
     json: Path
     table_markdown: str
+    headline: str | None = None  # runs the time cap stopped before their steps (None: none)
 
 
 def run_ablation(options: AblationOptions, printer: Printer = print, command: str = "dipe ablate") -> AblationResult:
@@ -185,7 +187,11 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
                 stored["status"] = previous.get("status", stored["status"])
             write_json(run_root / "result.json", stored)
         results.append(result)
-        flag = f" (stopped by --minutes before {options.steps})" if result.stopped_early else ""
+        flag = (
+            f" (stopped by the time cap at step {result.global_step} of {options.steps}: under-trained)"
+            if result.stopped_early
+            else ""
+        )
         printer(
             f"    AbsRel {result.depth['all']['abs_rel']:.4f} after {result.global_step} steps{flag}, "
             f"{result.train_wall_s:.0f} s, peak RSS {result.peak_rss_mib:.0f} MiB"
@@ -228,6 +234,7 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
                 for r in results
             ],
             "reading": reading(results),
+            "headline": capped_headline(results, options.minutes),
             "mask_diagnostics": diagnostics,
             **header,
         },
@@ -235,4 +242,5 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
     md, html = write_report(report, out, stem="ablation")
     table = table_markdown(main_table(results))
     atomic_write_text(out / "ablation_table.md", table)
-    return AblationResult(out, results, md, html, out / "ablation.json", table)
+    headline = capped_headline(results, options.minutes)
+    return AblationResult(out, results, md, html, out / "ablation.json", table, headline)

@@ -99,4 +99,6 @@ def _run(args: argparse.Namespace) -> int:
     print(result.table_markdown)
     print(f"report: {result.html.resolve()}")
     print(f"        {result.markdown.resolve()}")
+    if result.headline:  # the last line: capped runs are not the study's result
+        print(f"dipe ablate: {result.headline}")
     return 0

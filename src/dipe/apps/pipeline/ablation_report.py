@@ -22,8 +22,34 @@ from dipe.apps.pipeline.diagnostics_tables import (
 from dipe.apps.pipeline.results import VariantResult, by_variant
 from dipe.evaluation.compare import paired_difference, seed_comparison
 from dipe.evaluation.metrics import DEPTH_METRICS
+from dipe.training.progress import format_duration
 
-__all__ = ["ablation_report", "abs_rel_bars", "diagnostics_section", "main_table", "reading"]
+__all__ = ["ablation_report", "abs_rel_bars", "capped_headline", "diagnostics_section", "main_table", "reading"]
+
+
+def capped_headline(results: Sequence[VariantResult], minutes: float | None) -> str | None:
+    """The report's first sentence and the console's last line when the time cap stopped any run before
+    its steps: how many, that they are under-trained and left out, and how long a full run takes at the
+    speed measured here (the mean over the runs that measured one); None when every run trained its steps."""
+    stopped = [r for r in results if r.stopped_early]
+    if not stopped:
+        return None
+    steps = stopped[0].target_steps
+    cap = f" (--minutes {minutes:g} per run)" if minutes is not None else ""
+    where = ", ".join(f"{r.name} seed {r.seed} at step {r.global_step} of {r.target_steps}" for r in stopped)
+    speeds = [r.seconds_per_step for r in results if np.isfinite(r.seconds_per_step)]
+    if speeds:
+        spd = float(np.mean(speeds))
+        full = (
+            f"a run of {steps} steps takes about {format_duration(steps * spd)} on this machine at the measured "
+            f"{spd:.2g} s/step"
+        )
+    else:
+        full = "too few steps finished to measure this machine's speed"
+    return (
+        f"{len(stopped)} of {len(results)} runs stopped by the time cap{cap} before their steps ({where}): "
+        f"under-trained, flagged in the table and left out of the reading; {full}."
+    )
 
 
 def _class_values(result: VariantResult, name: str) -> tuple[dict[str, float], dict[str, float]]:
@@ -330,9 +356,11 @@ def ablation_report(
         )
     )
     n_seeds = len(set(r.seed for r in results)) if results else 0
+    lead = f"Variants {', '.join(groups)}; {n_seeds} seed{'s' if n_seeds != 1 else ''} each."
+    headline = capped_headline(results, header.get("minutes"))
     return Report(
         "dipe ablate: Table II on the synthetic benchmark",
-        f"Variants {', '.join(groups)}; {n_seeds} seed{'s' if n_seeds != 1 else ''} each.",
+        f"**{headline}** {lead}" if headline else lead,
         sections,
     )
 

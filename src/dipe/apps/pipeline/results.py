@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -17,7 +18,8 @@ class VariantResult:
     reuses it: ``settings`` (subsample size and depth tolerance it was made with), ``targets``, and
     ``points``: ``[{"step", "checkpoint", "counts"}]`` in step order, the last one the final checkpoint,
     counts as :meth:`dipe.evaluation.mask_diagnostics.MaskDiagnostics.to_dict`; empty for a record
-    written before the diagnostics existed."""
+    written before the diagnostics existed. ``stop_reason``, ``seconds_per_step``, ``first_step_s``: why
+    training stopped and how fast it went (:class:`~dipe.apps.pipeline.train.TrainingOutcome`)."""
 
     name: str
     description: str
@@ -39,6 +41,9 @@ class VariantResult:
     target_steps: int = 0
     fingerprint: str = ""
     mask_diagnostics: dict[str, Any] = field(default_factory=dict)
+    stop_reason: str = ""
+    seconds_per_step: float = math.nan
+    first_step_s: float = math.nan
 
     @property
     def stopped_early(self) -> bool:
@@ -48,7 +53,10 @@ class VariantResult:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> VariantResult:
         known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        kept = {k: v for k, v in d.items() if k in known}
+        for k in ("seconds_per_step", "first_step_s"):  # NaN is stored as null
+            kept[k] = _number(kept.get(k))
+        return cls(**kept)
 
 
 def by_variant(results: Sequence[VariantResult]) -> dict[str, list[VariantResult]]:
@@ -104,4 +112,11 @@ def variant_result(
         seed=int(seed),
         target_steps=int(target_steps),
         fingerprint=fingerprint,
+        stop_reason=training.stop_reason,
+        seconds_per_step=_number(training.seconds_per_step),
+        first_step_s=_number(training.first_step_s),
     )
+
+
+def _number(value: Any) -> float:
+    return math.nan if value is None else float(value)
