@@ -133,9 +133,11 @@ def test_run_reports_its_setup_and_one_line_per_epoch(trained):
     assert any("batch: 2 per process, 2 in all" in s for s in lines)
     epochs = [s for s in lines if s.startswith("epoch ")]
     assert len(epochs) == 2 and "epoch 2/2" in epochs[1] and "val_abs_rel" in epochs[1]
-    # After the first step (not timed) and five more: the measured speed; at the end, why it stopped.
+    # After the first step (not timed) and four more: the measured speed and the expected end of the
+    # run's 6 steps; at the end, why it stopped.
     speed = [s for s in lines if s.strip().startswith("measured ")]
-    assert len(speed) == 1 and " steps/s (" in speed[0] and " s/step)" in speed[0]
+    assert len(speed) == 1 and " steps/s (" in speed[0] and " s/step); 6 steps expected to finish at " in speed[0]
+    assert " UTC (in " in speed[0] and "time cap" not in speed[0]
     r = trained.result
     assert (r.stop_reason, r.steps_planned, r.time_cap_s) == ("epochs", 6, None) and r.seconds_per_step > 0
     assert lines[-1] == "  stopped at step 6 of 6: its epochs" and not r.stopped_by_time_cap

@@ -183,28 +183,32 @@ class RunClock(L.Callback):
     measured speed and when the run's steps are expected to finish (and where the time cap would stop
     it first); at the end, :attr:`progress` says why training stopped and how fast it went."""
 
-    def __init__(self, printer: Callable[[str], None] = print, report_after: int = 5) -> None:
+    def __init__(self, printer: Callable[[str], None] = print, report_after: int = 4) -> None:
         self.printer = printer
         self.report_after = max(1, int(report_after))
         self.progress = RunProgress()
         self._start_step = 0
-        self._t0 = time.perf_counter()
-        self._t1: float | None = None  # when the first step of this process ended
+        self._t0: float | None = None  # when the first step of this process began
+        self._t1: float | None = None  # when it ended
         self._step1 = 0
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._start_step = trainer.global_step
-        self._t0, self._t1 = time.perf_counter(), None
+        self._t0 = self._t1 = None
         self.progress = RunProgress(
             global_step=trainer.global_step, steps_planned=_steps_planned(trainer), time_cap_s=_cap(trainer)
         )
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if self._t0 is None:  # not at on_train_start: the other callbacks' start-up work is not a step
+            self._t0 = time.perf_counter()
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         now = time.perf_counter()
         step = trainer.global_step
         if self._t1 is None:
             self._t1, self._step1 = now, step
-            self.progress.first_step_s = now - self._t0
+            self.progress.first_step_s = now - (self._t0 if self._t0 is not None else now)
             return
         if step > self._step1:
             self.progress.seconds_per_step = (now - self._t1) / (step - self._step1)
