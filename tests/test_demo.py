@@ -426,12 +426,13 @@ def test_stop_headline_by_hand():
 
     assert stop_headline(_outcome(), 0.2, 400) == (
         "Stopped by the time cap at step 7 of 400 (--minutes 0.2): the result is under-trained; the full run takes "
-        "about 3.3 min on this machine at the measured 0.5 s/step. Run without --minutes for the recipe's result."
+        "about 3.3 min on this machine at the measured 0.5 s/step. Run without --minutes to train all 400 steps."
     )
     one = stop_headline(_outcome(global_step=1, seconds_per_step=float("nan")), 0.2, 400)
     assert "at step 1 of 400" in one and "up to about 20 min on this machine (only one step was measured" in one
     none = stop_headline(_outcome(global_step=0, seconds_per_step=float("nan"), first_step_s=float("nan")), 0.01, 400)
-    assert none.startswith("No training step finished within the time cap (--minutes 0.01)") and "400 steps" in none
+    assert none.startswith("No training step finished within the time cap (--minutes 0.01)")
+    assert none.endswith("To train its 400 steps, run without --minutes or with a longer cap.")
     assert stop_headline(_outcome(stop_reason="steps", global_step=400), None, 400) is None
 
 

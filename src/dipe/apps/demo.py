@@ -204,6 +204,7 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     headline = stop_headline(training, options.minutes, config.trainer.max_steps)
     if training.global_step == 0:  # the cap left nothing to evaluate: say so, in a complete report
         printer("[3/5] evaluation: skipped, no training step finished within the time cap")
+        printer("[4/5] mask diagnostics: skipped, likewise")
         printer("[5/5] report")
         write_json(out / "metrics.json", {"training": training_numbers, "timings_s": timings,
                                           "machine": bits["machine"], "headline": headline})

@@ -45,13 +45,13 @@ def stop_headline(training: Any, minutes: float | None, steps: int) -> str | Non
     if training.global_step == 0:
         return (
             f"No training step finished within the time cap ({cap}): nothing was trained or evaluated, and this "
-            f"machine's speed was not measured. The recipe is {planned} steps; run without --minutes, or with a "
+            f"machine's speed was not measured. To train its {planned} steps, run without --minutes or with a "
             "longer cap."
         )
     full = full_run_estimate(planned, training.seconds_per_step, training.first_step_s)
     return (
         f"Stopped by the time cap at step {training.global_step} of {planned} ({cap}): the result is "
-        f"under-trained; {full}. Run without --minutes for the recipe's result."
+        f"under-trained; {full}. Run without --minutes to train all {planned} steps."
     )
 
 
