@@ -115,7 +115,14 @@ def test_demo_settings_are_read_from_the_packaged_yaml(tmp_path, monkeypatch):
     assert (config.data.width, config.data.height) == (64, 64)  # half of tiny's 128x64, at least 64
     assert config.trainer.auto_mask_warmup_steps == 150 and config.trainer.max_time == "60"
     # The recipe is a number of steps (the preset's trainer.max_steps); the clock is only an optional cap.
-    assert config.trainer.max_steps == 1000
+    assert config.trainer.max_steps == 500
+    # float32 on every CPU, AMX included: the recipe's numbers must not depend on the machine.
+    import dipe.training.device as device
+
+    monkeypatch.setattr(device, "cpu_flags", lambda: {"avx512f", "amx_bf16", "amx_tile"})
+    assert config.trainer.precision == "32" and demo_config(data, tmp_path / "run", 60, "cpu").trainer.precision == "32"
+    asked = demo_config(data, tmp_path / "run", 60, "cpu", overrides={"trainer.precision": "bf16-mixed"})
+    assert asked.trainer.precision == "bf16-mixed"
     uncapped = demo_config(data, tmp_path / "run", None, "cpu", max_steps=7)
     assert (uncapped.trainer.max_time, uncapped.trainer.max_steps) == ("", 7)
     copy = tmp_path / "configs"

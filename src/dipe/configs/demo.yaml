@@ -29,10 +29,11 @@ optim:
   lr: 5.0e-4
   milestones: [10000]
 trainer:
-  # The recipe: the demo trains exactly this many steps, so it gives the same numbers on every machine up
-  # to float rounding (the clock only caps it when --minutes is given). PLACEHOLDER: the number is chosen by
-  # measurement, together with the resolution and batch above (issue #20).
-  max_steps: 1000
+  # The recipe: the demo trains exactly this many steps, in float32 on every CPU, so it gives the same
+  # numbers on every machine up to float rounding (the clock only caps it when --minutes is given). 500:
+  # about 12 minutes of training on a 2-core AMD EPYC (AVX2, ~1.4 s per step with loading), 6 on the 2-core
+  # Xeon (AMX, 0.66 s per fp32 step); docs/results_demo.md has the learning curve it was chosen from.
+  max_steps: 500
   max_epochs: 10000  # the steps decide, not the epochs
   devices: 1
   checkpoint_every_n_steps: 0

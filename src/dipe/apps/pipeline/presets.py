@@ -89,7 +89,9 @@ def demo_config(
         "trainer.max_time": time_cap(train_seconds),
         **({"trainer.max_steps": int(max_steps)} if max_steps > 0 else {}),
         "trainer.accelerator": device,
-        "trainer.precision": pick_precision(device),
+        # float32 on every CPU: bf16 (native on AMX, 1.26x faster at 160x64) trains like another seed, and the
+        # recipe's numbers must not depend on the machine; --trainer.precision bf16-mixed asks for it.
+        "trainer.precision": "32" if device == "cpu" else pick_precision(device),
         "trainer.seed": int(seed),
         "trainer.progress_bar": bool(progress),
     }
