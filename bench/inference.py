@@ -26,7 +26,11 @@ from pathlib import Path
 from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parents[1]
-BACKENDS = ("eager", "torchscript", "compile", "onnx")
+BACKENDS = ("eager", "torchscript", "compile", "onnx", "monodepth2")
+# "monodepth2": the reference forward of the Monodepth2 code itself (its ResnetEncoder + DepthDecoder, eager,
+# NCHW, the same ResNet-18 at the same size), from the published ``monodepth2`` package. It is a
+# comparison only, never a dependency: install it outside the project (``pip install --no-deps --target
+# DIR monodepth2``) and pass ``--monodepth2 DIR``; without it the row says it was skipped.
 
 
 def machine(threads: int) -> str:
@@ -85,6 +89,22 @@ def run_case(args: argparse.Namespace) -> dict:
             def call():
                 with torch.inference_mode():
                     return graph(x)
+        elif args.case == "monodepth2":
+            if args.monodepth2:
+                sys.path.insert(0, args.monodepth2)
+            try:
+                import networks as m2  # the package's top-level module name
+            except ImportError:
+                raise RuntimeError("skipped: no monodepth2 package (--monodepth2 DIR)") from None
+            encoder = m2.ResnetEncoder(18, False).eval()
+            decoder = m2.DepthDecoder(encoder.num_ch_enc, scales=range(4)).eval()
+            lo, hi = 1 / model.max_depth, 1 / model.min_depth
+
+            def call():
+                with torch.inference_mode():
+                    disp = decoder(encoder(x))[("disp", 0)]
+                    scaled = lo + (hi - lo) * disp  # the same disparity -> depth as our graph
+                    return 1 / scaled, scaled
         elif args.case == "onnx":
             path = Path(tmp) / "depth.onnx"
             export_depth(model, "onnx", path)
@@ -144,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="intra-op threads (default: cores)")
     p.add_argument("--checkpoint", help="time this checkpoint's network instead of scratch weights")
+    p.add_argument("--monodepth2", help="folder holding the monodepth2 package (the reference backend)")
     p.add_argument("--timeout", type=float, default=900, help="seconds per case before it counts as failed")
     p.add_argument("--title", default="Depth inference at 640x192 (bench/inference.py)")
     p.add_argument("--note", default="", help="a sentence added under the table (e.g. 'CPU shared, noisy')")
@@ -176,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
             ]
             if args.checkpoint:
                 cmd += ["--checkpoint", args.checkpoint]
+            if args.monodepth2:
+                cmd += ["--monodepth2", args.monodepth2]
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
                 if done.returncode != 0:
