@@ -54,6 +54,14 @@ def dataset_root(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def dense_root(tmp_path_factory) -> Path:
+    """Four times the traffic (``--synth.traffic 4``): the ground truth must hold at every density."""
+    out = tmp_path_factory.mktemp("synth_dense") / "out"
+    generate(out, _config(traffic=4.0, oncoming_fraction=0.4), progress=False)
+    return out
+
+
 def _pairs(root: Path):
     """(sample with offsets (0, 1), depth of the next frame [1, 1, H, W]) for every frame pair."""
     ds = SynthDataset(root, "train", offsets=(0, 1))
@@ -81,7 +89,9 @@ def _static_warp(s, depth_next):
 # --------------------------------------------------------------------------------------------------
 
 
-def test_true_depth_and_pose_reproduce_static_pixels_but_not_movers(dataset_root):
+@pytest.mark.parametrize("root", ["dataset_root", "dense_root"])
+def test_true_depth_and_pose_reproduce_static_pixels_but_not_movers(root, request):
+    dataset_root = request.getfixturevalue(root)
     static_err, mover_err, n_mover = [], [], 0
     for s, depth_next in _pairs(dataset_root):
         warped, z_static, z_seen, inside = _static_warp(s, depth_next)
@@ -100,13 +110,18 @@ def test_true_depth_and_pose_reproduce_static_pixels_but_not_movers(dataset_root
     assert np.mean(mover_err) > 3 * np.mean(static_err), (mover_err, static_err)
 
 
-def test_oncoming_pixels_approach_faster_than_static_points_would(dataset_root):
+@pytest.mark.parametrize("root", ["dataset_root", "dense_root"])
+def test_oncoming_pixels_approach_faster_than_static_points_would(root, request):
+    dataset_root = request.getfixturevalue(root)
     oncoming_gap, static_gap = [], []
     for s, depth_next in _pairs(dataset_root):
         _, z_static, z_seen, inside = _static_warp(s, depth_next)
         valid = (s.depth[None] > 0) & inside & (z_seen > 0)
         motion = s.motion[None]
-        onc = valid & (motion == 2) & (s.depth[None] < 60)
+        # the same car in the next frame, not the road or a car behind it that it uncovers (in dense
+        # traffic the next oncoming car is at least 7 m further)
+        same_surface = (z_seen - z_static).abs() < 3.0
+        onc = valid & (motion == 2) & (s.depth[None] < 60) & same_surface
         if onc.sum() >= 5:
             oncoming_gap.append((z_seen - z_static)[onc].median().item())
         stat = valid & (motion == 0)

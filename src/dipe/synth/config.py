@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
-__all__ = ["SPLITS", "SynthConfig", "parse_size"]
+__all__ = ["MAX_TRAFFIC", "SPLITS", "SynthConfig", "max_traffic", "oncoming_interval", "parse_size"]
 
 SPLITS = ("train", "val", "test")
 
@@ -69,6 +69,10 @@ class SynthConfig:
             taken at pixel centres regardless.
         fx_norm, fy_norm: normalised focal lengths (principal point at the image centre).
         camera_height: metres above the road surface.
+        traffic: density of moving cars, a multiplier on the expected number of cars of every motion
+            class (same-direction, oncoming, crossing): 1 = the benchmark as it always was (the same
+            bytes), 0 = no moving cars, 4 = four times as many (about a tenth of the pixels). At most
+            :func:`max_traffic` (denser, cars in the oncoming lane would overlap).
     """
 
     seed: int = 0
@@ -89,6 +93,7 @@ class SynthConfig:
     fx_norm: float = KITTI_FX_NORM
     fy_norm: float = KITTI_FY_NORM
     camera_height: float = 1.65
+    traffic: float = 1.0
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> SynthConfig:
@@ -177,6 +182,45 @@ class SynthConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not lo <= float(value) <= hi:
                 raise ValueError(f"synth {name} must be a number in [{lo}, {hi}], got {value!r}")
+        value = self.traffic
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= float(value) <= MAX_TRAFFIC:
+            raise ValueError(
+                f"synth traffic must be a number in [0, {MAX_TRAFFIC:g}] (1 = the standard benchmark, 0 = no "
+                f"moving cars), got {value!r}"
+            )
+        limit = max_traffic(self.oncoming_fraction)
+        if value > limit:
+            raise ValueError(
+                f"synth traffic {value:g} is too dense for oncoming_fraction {self.oncoming_fraction:g}: an oncoming "
+                f"car would start every {oncoming_interval(self.oncoming_fraction) / value:.1f} frames, closer than "
+                f"{MIN_ONCOMING_INTERVAL:g} frames, and the cars in the oncoming lane would overlap each other; "
+                f"at most {limit:.2f} at this fraction"
+            )
+
+
+MAX_TRAFFIC = 10.0
+# Frames between two oncoming cars (at ~2 m/frame closing speed, about 12 m apart) below which a traffic
+# plan cannot keep the cars in the oncoming lane from running into each other.
+MIN_ONCOMING_INTERVAL = 6.0
+ONCOMING_DURATION = 18.0  # frames an oncoming car closing at ~2 m/frame spends 5-40 m ahead
+
+
+def oncoming_interval(fraction: float) -> float:
+    """Mean frames between two oncoming cars at traffic 1 for ``oncoming_fraction`` (inf when 0).
+
+    The plan of :func:`dipe.synth.scene.build_scene`: a car every ``duration + gap`` frames, the gap
+    drawn in ``[0.6, 1.4] * mean_gap``; when the fraction asks for no gap, ``duration * [0.5, 0.9]``.
+    """
+    if fraction <= 0:
+        return float("inf")
+    target = min(1.0, 1.12 * fraction)
+    mean_gap = ONCOMING_DURATION * (1 - target) / target
+    return ONCOMING_DURATION + mean_gap if mean_gap > 0 else ONCOMING_DURATION * 0.7
+
+
+def max_traffic(oncoming_fraction: float) -> float:
+    """The densest ``traffic`` whose oncoming cars still fit in their lane (``MAX_TRAFFIC`` at most)."""
+    return min(MAX_TRAFFIC, oncoming_interval(oncoming_fraction) / MIN_ONCOMING_INTERVAL)
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -150,6 +150,7 @@ def _aggregate(per_frame: list[dict]) -> dict:
         "frames_with_oncoming_5_40m": int(sum(s["oncoming"] for s in per_frame)),
         "fraction_with_oncoming_5_40m": round(sum(s["oncoming"] for s in per_frame) / n, 4),
         "label_pixel_fraction": {LABEL_NAMES[k]: round(float(labels[k]) / total, 5) for k in range(4)},
+        "mover_pixel_fraction": round(float(labels[1:].sum()) / total, 5),
         "sky_pixel_fraction": round(sky / total, 5),
         "depth_histogram": {"bin_edges_m": DEPTH_BINS, "pixels": hist.astype(int).tolist()},
     }
@@ -262,6 +263,7 @@ def generate(
         "depth_png_scale": DEPTH_SCALE,
         "motion_labels": {str(k): v for k, v in LABEL_NAMES.items()},
         "oncoming_range_m": list(ONCOMING_RANGE),
+        "traffic": config.traffic,
         "splits": sequences,
         "frames_per_sequence": {s: config.frames(s) for s in SPLITS},
         "statistics": {"all": _aggregate(everything), **per_split},

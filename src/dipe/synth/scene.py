@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dipe.synth.config import SynthConfig
+from dipe.synth.config import SynthConfig, oncoming_interval
 
 # Cross-section of the street (lateral offsets in metres).
 LANE = 1.75  # lane centre
@@ -291,6 +291,136 @@ def _plan_oncoming(rng: np.random.Generator, n: int, cam_z: np.ndarray, fraction
     return starts
 
 
+def _lead_distance(rng: np.random.Generator, t: np.ndarray) -> np.ndarray:
+    """Distance ahead per frame of a car in the ego lane: 9-42 m, changing by at most 0.15 m/frame."""
+    mean = rng.uniform(14.0, 30.0)
+    period = rng.uniform(100.0, 300.0)
+    amp = rng.uniform(1.0, min(mean - 9.0, 12.0, 0.15 * period / (2 * np.pi)))
+    return mean + amp * np.sin(2 * np.pi * t / period + rng.uniform(0, 2 * np.pi))
+
+
+def _oncoming_car(
+    rng: np.random.Generator, config: SynthConfig, start: float, t: np.ndarray, cam_z: np.ndarray
+) -> MovingCar:
+    """A car in the oncoming lane that is 42 m ahead of the camera at (fractional) frame ``start``."""
+    v = rng.uniform(0.7, 1.3)
+    z_start = (
+        float(
+            np.interp(
+                start,
+                t,
+                cam_z,
+                left=cam_z[0] + start * config.speed,
+                right=cam_z[-1] + (start - t[-1]) * config.speed,
+            )
+        )
+        + 42.0
+    )
+    return MovingCar(_random_car(rng), ONCOMING, z_start - v * (t - start), np.full(len(t), -LANE), np.pi)
+
+
+def _crossing_car(rng: np.random.Generator, zc: float, tc: float, t: np.ndarray) -> MovingCar:
+    """A car crossing the road through the side street at ``zc``, on the centre line at frame ``tc``."""
+    direction = 1.0 if rng.random() < 0.5 else -1.0
+    v = rng.uniform(0.5, 0.9)
+    return MovingCar(
+        _random_car(rng),
+        OTHER_MOVER,
+        np.full(len(t), zc),
+        direction * v * (t - tc),
+        direction * np.pi / 2,
+        crossing=True,
+    )
+
+
+# Extra traffic keeps its cars apart: oncoming cars at least this far from each other while in view,
+# cars in the ego lane at least this far behind the one ahead, crossing cars on one side street at
+# least this many frames apart.
+_MIN_GAP_M = 7.0
+_VIEW_M = (-10.0, 160.0)
+_MIN_CROSSING_FRAMES = 25.0
+
+
+def _scale_traffic(
+    config: SynthConfig,
+    rng: np.random.Generator,
+    t: np.ndarray,
+    cam_z: np.ndarray,
+    lead: MovingCar | None,
+    oncoming: list[tuple[float, MovingCar]],
+    crossing: list[tuple[float, MovingCar]],
+    crossings: list[float],
+) -> tuple[list[MovingCar], list[float]]:
+    """The movers at ``config.traffic`` != 1 and the side streets they need.
+
+    Below 1 each car of the traffic-1 plan is kept with probability ``traffic``. Above 1 the plan is
+    kept and ``traffic - 1`` times its expected number of cars of each class is added: same-direction
+    cars as a convoy ahead in the ego lane, oncoming cars at random times (redrawn while they would come
+    within ``_MIN_GAP_M`` of another oncoming car in view), crossing cars through the existing side
+    streets or new ones. Expected cars of every class are ``traffic`` times those of traffic 1.
+    """
+    traffic = float(config.traffic)
+    n = len(t)
+    if traffic < 1.0:
+        keep = [m for m in [lead] + [m for _, m in oncoming] + [m for _, m in crossing] if m is not None]
+        return [m for m in keep if rng.random() < traffic], crossings
+    extra = traffic - 1.0
+    # same direction: a convoy in the ego lane, each car 10-25 m (at least _MIN_GAP_M) ahead of the last
+    convoy: list[MovingCar] = [lead] if lead is not None else []
+    for _ in range(rng.poisson(config.lead_car_probability * extra)):
+        if not convoy:
+            d = _lead_distance(rng, t)
+        else:
+            ahead = convoy[-1].z - cam_z
+            gap_mean = rng.uniform(10.0, 25.0)
+            amp = rng.uniform(0.0, gap_mean - _MIN_GAP_M)
+            d = ahead + gap_mean + amp * np.sin(2 * np.pi * t / rng.uniform(100.0, 300.0) + rng.uniform(0, 2 * np.pi))
+        lat = LANE + (0.0 if not convoy else rng.uniform(-0.7, 0.7))
+        convoy.append(MovingCar(_random_car(rng), SAME_DIRECTION, cam_z + d, np.full(n, lat), 0.0))
+    # oncoming: a Poisson process of extra start times at (traffic - 1) times the plan's rate
+    cars = [m for _, m in oncoming]
+    interval = oncoming_interval(config.oncoming_fraction)
+    if np.isfinite(interval):
+        t_lo = -interval
+        for _ in range(rng.poisson(extra * (n - t_lo) / interval)):
+            for _attempt in range(30):
+                car = _oncoming_car(rng, config, float(rng.uniform(t_lo, n)), t, cam_z)
+                in_view = (car.z - cam_z > _VIEW_M[0]) & (car.z - cam_z < _VIEW_M[1])
+                if all(np.abs(car.z - other.z)[in_view].min(initial=np.inf) >= _MIN_GAP_M for other in cars):
+                    cars.append(car)
+                    break
+    # crossing: `traffic - 1` more copies of the plan's process (the last one thinned to the fraction),
+    # each car through a side street of the plan or an earlier copy (at another time) or a new one
+    streets = {zc: [tc] for zc, (tc, _) in zip(crossings, crossing, strict=True)}
+    crossers = [m for _, m in crossing]
+    copies = int(np.ceil(extra))
+    for copy in range(copies):
+        keep = 1.0 if copy < copies - 1 or extra == copies else extra - (copies - 1)
+        local: list[float] = []
+        for _ in range(rng.poisson(config.crossing_rate * n / 100.0) if config.crossing_rate > 0 else 0):
+            for _attempt in range(20):
+                tc = rng.uniform(0, n - 1)
+                ahead = rng.uniform(12.0, 40.0)
+                if all(abs(ahead - float(np.interp(tc, t, m.z - cam_z))) > _MIN_GAP_M for m in convoy):
+                    break
+            else:
+                continue
+            zc = float(np.interp(tc, t, cam_z)) + ahead
+            if any(abs(zc - other) < 30 for other in local):
+                continue
+            local.append(zc)
+            if rng.random() >= keep:
+                continue
+            near = [s for s in streets if abs(zc - s) < 30]
+            if near:
+                zc = near[0]
+                if any(abs(tc - other) < _MIN_CROSSING_FRAMES for other in streets[zc]):
+                    continue
+            streets.setdefault(zc, []).append(tc)
+            crossers.append(_crossing_car(rng, zc, tc, t))
+    return convoy + cars + crossers, list(streets)
+
+
 def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) -> Scene:
     """Lay out one street and the camera's drive along it."""
     # --- road
@@ -317,33 +447,20 @@ def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) ->
 
     z_lo, z_hi = float(z[0]) - 40.0, float(z[-1]) + 260.0
 
-    # --- moving cars
-    movers: list[MovingCar] = []
+    # --- moving cars. The traffic-1 plan is drawn from `rng` whatever `config.traffic` is, so that the
+    # street and, at traffic 1, every byte stay what they always were; another traffic thins (< 1) or
+    # adds to (> 1) these cars with draws from a generator of its own (`_scale_traffic`).
+    lead: MovingCar | None = None
     lead_distance = np.full(n_frames, np.inf)
     if rng.random() < config.lead_car_probability:
         # distance 9-42 m, changing by at most 0.15 m/frame: the lead car keeps near the ego speed
-        mean = rng.uniform(14.0, 30.0)
-        period = rng.uniform(100.0, 300.0)
-        amp = rng.uniform(1.0, min(mean - 9.0, 12.0, 0.15 * period / (2 * np.pi)))
-        d = mean + amp * np.sin(2 * np.pi * t / period + rng.uniform(0, 2 * np.pi))
+        d = _lead_distance(rng, t)
         lead_distance = d
-        movers.append(MovingCar(_random_car(rng), SAME_DIRECTION, z + d, np.full(n_frames, LANE), 0.0))
-    cam_z_at = np.interp  # camera z at fractional frames (extrapolated linearly below)
+        lead = MovingCar(_random_car(rng), SAME_DIRECTION, z + d, np.full(n_frames, LANE), 0.0)
+    oncoming: list[tuple[float, MovingCar]] = []
     for start in _plan_oncoming(rng, n_frames, z, config.oncoming_fraction):
-        v = rng.uniform(0.7, 1.3)
-        z_start = (
-            float(
-                cam_z_at(
-                    start,
-                    t,
-                    z,
-                    left=z[0] + start * config.speed,
-                    right=z[-1] + (start - t[-1]) * config.speed,
-                )
-            )
-            + 42.0
-        )
-        movers.append(MovingCar(_random_car(rng), ONCOMING, z_start - v * (t - start), np.full(n_frames, -LANE), np.pi))
+        oncoming.append((start, _oncoming_car(rng, config, start, t, z)))
+    crossing: list[tuple[float, MovingCar]] = []
     crossings: list[float] = []
     n_cross = rng.poisson(config.crossing_rate * n_frames / 100.0) if config.crossing_rate > 0 else 0
     for _ in range(n_cross):
@@ -359,18 +476,11 @@ def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) ->
         if any(abs(zc - other) < 30 for other in crossings):
             continue
         crossings.append(zc)
-        direction = 1.0 if rng.random() < 0.5 else -1.0
-        v = rng.uniform(0.5, 0.9)
-        movers.append(
-            MovingCar(
-                _random_car(rng),
-                OTHER_MOVER,
-                np.full(n_frames, zc),
-                direction * v * (t - tc),
-                direction * np.pi / 2,
-                crossing=True,
-            )
-        )
+        crossing.append((tc, _crossing_car(rng, zc, tc, t)))
+    if config.traffic == 1.0:
+        movers = ([lead] if lead is not None else []) + [m for _, m in oncoming] + [m for _, m in crossing]
+    else:
+        movers, crossings = _scale_traffic(config, rng.spawn(1)[0], t, z, lead, oncoming, crossing, crossings)
 
     # --- static street
     b = _Builder()

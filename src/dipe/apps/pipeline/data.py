@@ -30,7 +30,7 @@ def prepare_data(
             params = json.loads(meta.read_text()).get("parameters", {})
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"{meta}: not a readable dataset description: {exc}") from None
-        if explicit or params == config.to_dict():
+        if explicit or _same_parameters(params, config):
             printer(f"data: reusing the synthetic benchmark in {data_dir}")
             return data_dir, False
         printer(f"data: {data_dir} holds a benchmark with other parameters; regenerating it")
@@ -45,6 +45,17 @@ def prepare_data(
         raise NotADirectoryError(f"data folder {data_dir} exists and is not a folder")
     generate(data_dir, config, overwrite=data_dir.is_dir() and any(data_dir.iterdir()), progress=progress, workers=0)
     return data_dir, True
+
+
+def _same_parameters(params: dict, config: Any) -> bool:
+    """Whether a ``dataset.json``'s parameters are ``config``'s (keys added since, e.g. ``traffic``, at
+    their defaults: a dataset written before them is the same benchmark)."""
+    from dipe.synth import SynthConfig
+
+    try:
+        return SynthConfig.from_dict(params) == config
+    except (TypeError, ValueError):
+        return False
 
 
 def dataset_size(data_root: Path) -> tuple[int, int]:
