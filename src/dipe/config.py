@@ -151,6 +151,9 @@ class TrainerConfig:
     # The first N optimiser steps train without the auto-mask (0: the paper, auto-mask from the start).
     # From scratch, the auto-mask can trap the pose network: docs/results.md, section 4.
     auto_mask_warmup_steps: int = 0
+    # The first N optimiser steps train without the outlier mask (0: the paper). From scratch the mask
+    # made depth worse at equal steps (docs/results.md, section 5); this tests whether it helps later.
+    outlier_warmup_steps: int = 0
 
 
 @dataclass
@@ -640,6 +643,8 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(
             f"config key 'trainer.auto_mask_warmup_steps' must be >= 0, got {t.auto_mask_warmup_steps}"
         )
+    if t.outlier_warmup_steps < 0:
+        raise ValueError(f"config key 'trainer.outlier_warmup_steps' must be >= 0, got {t.outlier_warmup_steps}")
     if t.val_every_n_epochs < 1:
         raise ValueError(f"config key 'trainer.val_every_n_epochs' must be >= 1, got {t.val_every_n_epochs}")
     if lg.every_n_steps < 1:

@@ -45,18 +45,25 @@ class NonFiniteLossError(RuntimeError):
 
 def objective_for_step(config: RunConfig, step: int) -> ObjectiveConfig:
     """The objective optimised at ``step``: the configured one, without the auto-mask during the first
-    ``trainer.auto_mask_warmup_steps`` steps.
+    ``trainer.auto_mask_warmup_steps`` steps and without the outlier mask during the first
+    ``trainer.outlier_warmup_steps``. ``step`` is the global step, which a resumed run restores, so a
+    schedule switches at the same step whether or not the run was interrupted.
 
     Why: from scratch, the auto-mask keeps only pixels where the current warp already beats the unwarped
     source, and the loss is the mean over kept pixels; a pose network that starts with a wrong motion is
     then trained on exactly the pixels that agree with it and stays wrong (on the synthetic benchmark its
     translations point nowhere after hundreds of steps, even with ground-truth depth). Without the
     auto-mask it finds the motion in tens of steps; once it has, the auto-mask helps (docs/results.md).
+    The outlier warm-up tests the reading of the from-scratch study: that the outlier mask hurts while
+    the networks are still far off (it then drops correctly explained static scene too), not later.
     """
     objective = config.objective
+    off: dict[str, bool] = {}
     if step < config.trainer.auto_mask_warmup_steps and objective.auto_mask:
-        return dataclasses.replace(objective, auto_mask=False)
-    return objective
+        off["auto_mask"] = False
+    if step < config.trainer.outlier_warmup_steps and objective.outlier_mask:
+        off["outlier_mask"] = False
+    return dataclasses.replace(objective, **off) if off else objective
 
 
 def step_scalars(out: StepOutput) -> dict[str, Tensor]:
@@ -153,6 +160,8 @@ class DiPEModule(L.LightningModule):
         self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=n)
         if self.config.trainer.auto_mask_warmup_steps:
             self.log("train/auto_mask_on", float(objective.auto_mask), batch_size=n)
+        if self.config.trainer.outlier_warmup_steps:
+            self.log("train/outlier_mask_on", float(objective.outlier_mask), batch_size=n)
         return out.loss
 
     # -- the finite check: on the device every step, on the host every N steps and before each save --

@@ -212,6 +212,8 @@ def train(
             printer(f"  ImageNet weights: {loaded}")
         if t.auto_mask_warmup_steps and config.objective.auto_mask:
             printer(f"  auto-mask off for the first {t.auto_mask_warmup_steps} steps (trainer.auto_mask_warmup_steps)")
+        if t.outlier_warmup_steps and config.objective.outlier_mask:
+            printer(f"  outlier mask off for the first {t.outlier_warmup_steps} steps (trainer.outlier_warmup_steps)")
         if ckpt_path is not None:
             printer(f"  resuming from {ckpt_path}")
             for stale in _stale_temporaries(ckpt_dir):  # what a killed run was writing: never complete
