@@ -38,8 +38,8 @@ from dipe.apps.pipeline.diagnostics import (
 )
 from dipe.apps.pipeline.evaluate import evaluate_run
 from dipe.apps.pipeline.memory import PeakMemory
-from dipe.apps.pipeline.presets import DEFAULT_VARIANTS, load_variants, parse_variants
-from dipe.apps.pipeline.results import VariantResult, variant_result
+from dipe.apps.pipeline.presets import DEFAULT_VARIANTS, TRAINING_PRESETS, load_variants, parse_variants
+from dipe.apps.pipeline.results import SEED_KEY, VariantResult, check_same_settings, study_settings, variant_result
 from dipe.apps.pipeline.runs import data_root_of, reuse_or_reset, run_fingerprint, run_settings
 from dipe.apps.pipeline.train import train_stage
 from dipe.atomic import atomic_write_text
@@ -47,7 +47,17 @@ from dipe.evaluation.report import write_json
 from dipe.system import describe_machine
 from dipe.training.device import resolve_device
 
-__all__ = ["DEFAULT_MINUTES", "DEFAULT_OUT", "DEFAULT_STEPS", "AblationOptions", "AblationResult", "run_ablation"]
+__all__ = [
+    "DEFAULT_MINUTES",
+    "DEFAULT_OUT",
+    "DEFAULT_STEPS",
+    "AblationOptions",
+    "AblationResult",
+    "DoseResponseResult",
+    "parse_traffic",
+    "run_ablation",
+    "run_dose_response",
+]
 
 DEFAULT_STEPS = 500
 DEFAULT_MINUTES = 20.0
@@ -75,6 +85,7 @@ class AblationOptions:
     eval_max_images: int = 0
     overrides: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
+    traffic: list[float] | None = None  # several densities: one ablation each, and the dose-response report
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -112,10 +123,16 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
         from dipe.training.init_from import read_checkpoint_weights
 
         read_checkpoint_weights(options.init)  # missing or foreign file: one error now
+    if options.overrides and (options.config is not None or options.preset in TRAINING_PRESETS):
+        from dipe.config import load_config
+
+        # a bad key or value is one error now, before the benchmark is generated
+        load_config(options.config or TRAINING_PRESETS[options.preset], options.overrides)
     out = check_writable_folder(options.out)
     for name in ("ablation.md", "ablation.html", "ablation.json", "ablation_table.md"):
         (out / name).unlink(missing_ok=True)
     data_root = data_root_of(options, printer)
+    _check_data_traffic(options, data_root)
     variants = load_variants(names)
     runs = [(v, s) for s in seeds for v in variants.values()]  # seed by seed: a stopped study stays paired
     configs = {
@@ -165,8 +182,11 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
                 seed,
                 options.steps,
                 fingerprint,
+                study_settings(config, data_root),
             )
             write_json(run_root / "result.json", asdict(result))
+        if not result.settings:  # a record of before the settings were stored: same fingerprint, same settings
+            result.settings = study_settings(config, data_root)
         # Stored with the run: computed once (again only for a record of other diagnostics settings).
         diag_settings = {"max_targets": MAX_TARGETS, "correct_within": CORRECT_WITHIN}
         if missing is None and result.mask_diagnostics.get("settings") != diag_settings:
@@ -190,6 +210,7 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
             f"    AbsRel {result.depth['all']['abs_rel']:.4f} after {result.global_step} steps{flag}, "
             f"{result.train_wall_s:.0f} s, peak RSS {result.peak_rss_mib:.0f} MiB"
         )
+    check_same_settings(results)
     figs: dict[str, str] = {}
     if results:
         (out / "figures").mkdir(exist_ok=True)
@@ -201,6 +222,7 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
         "steps": options.steps,
         "minutes": options.minutes,
         "init": None if options.init is None else str(options.init),
+        "settings": {k: v for k, v in (results[0].settings if results else {}).items() if k != SEED_KEY},
         "precision": first.trainer.precision,
         "device": device,
         "machine": describe_machine(),
@@ -236,3 +258,114 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
     table = table_markdown(main_table(results))
     atomic_write_text(out / "ablation_table.md", table)
     return AblationResult(out, results, md, html, out / "ablation.json", table)
+
+
+def _check_data_traffic(options: AblationOptions, data_root: Path) -> None:
+    """A benchmark named with ``--data`` is used as it is; asked for another density, that is an error."""
+    import json
+
+    if options.synth is None or options.data is None:
+        return
+    recorded = float(json.loads((data_root / "dataset.json").read_text()).get("parameters", {}).get("traffic", 1.0))
+    if recorded != float(options.synth.traffic):
+        raise ValueError(
+            f"--data {options.data} holds a benchmark at synth.traffic {recorded:g}, but synth.traffic "
+            f"{options.synth.traffic:g} was asked for; name another folder (or none, to generate it)"
+        )
+
+
+def parse_traffic(text: str | float | list[float]) -> list[float]:
+    """``"0,1,4"`` -> ``[0.0, 1.0, 4.0]``: distinct densities, each checked as ``synth.traffic`` is."""
+    from dipe.synth import SynthConfig
+
+    items = [
+        t for t in (text.split(",") if isinstance(text, str) else [text] if isinstance(text, float | int) else text)
+    ]
+    values: list[float] = []
+    for item in items:
+        try:
+            value = float(item)
+        except (TypeError, ValueError):
+            raise ValueError(f"--traffic: {item!r} is not a number (e.g. --traffic 0,1,4)") from None
+        SynthConfig.preset("tiny", traffic=value)  # the same checks and message as --synth.traffic
+        values.append(value)
+    if not values:
+        raise ValueError("--traffic names no density (e.g. --traffic 0,1,4)")
+    if len(set(values)) != len(values):
+        raise ValueError(f"--traffic: {text} names a density twice")
+    return values
+
+
+@dataclass
+class DoseResponseResult:
+    out: Path
+    studies: dict[float, AblationResult]
+    points: list[Any]
+    markdown: Path
+    table_markdown: str
+
+
+def run_dose_response(
+    options: AblationOptions, printer: Printer = print, command: str = "dipe ablate"
+) -> DoseResponseResult:
+    """One ablation per density of ``options.traffic`` (``OUT/traffic<X>/``, each on its own generated
+    benchmark), then ``OUT/dose_response.{md,html,json}`` with the table and figure of the effect on each
+    motion class against the measured mover share. ``init`` may contain ``{traffic}``: one warm start per
+    density. Every density, benchmark and init file is checked before any work."""
+    import dataclasses
+
+    from dipe.apps.pipeline.dose_response import dose_response, dose_response_figure, dose_response_table
+    from dipe.report import Figure, Report, Section, write_report
+    from dipe.report.document import table_markdown
+    from dipe.synth import SynthConfig
+
+    traffics = parse_traffic(options.traffic or [1.0])
+    if options.data is not None and len(traffics) > 1:
+        raise ValueError(
+            f"--data names one benchmark but --traffic asks for {len(traffics)} densities; leave --data out "
+            "(each density's benchmark is generated in OUT/traffic<X>/data)"
+        )
+    base = options.synth if options.synth is not None else SynthConfig.preset(options.preset)
+    synths = {t: base.with_(traffic=t) for t in traffics}
+    inits: dict[float, Path | None] = {}
+    for t in traffics:
+        inits[t] = None if options.init is None else Path(str(options.init).replace("{traffic}", f"{t:g}"))
+        if inits[t] is not None and not inits[t].is_file():
+            raise FileNotFoundError(f"--init for traffic {t:g}: checkpoint not found: {inits[t]}")
+    out = check_writable_folder(options.out)
+    studies: dict[float, AblationResult] = {}
+    for t in traffics:
+        printer(f"== traffic {t:g} ==")
+        sub = dataclasses.replace(options, out=out / f"traffic{t:g}", synth=synths[t], init=inits[t], traffic=None)
+        studies[t] = run_ablation(sub, printer, command)
+    points = dose_response({t: r.results for t, r in studies.items()})
+    (out / "figures").mkdir(exist_ok=True)
+    dose_response_figure(points, out / "figures" / "dose_response.png")
+    table = dose_response_table(points)
+    report = Report(
+        "dipe ablate: dose-response over traffic density",
+        f"Densities {', '.join(f'{t:g}' for t in traffics)}; seeds {', '.join(map(str, options.seeds))}; "
+        f"{options.steps} steps per run.",
+        [
+            Section(
+                "Effect per motion class",
+                [
+                    table,
+                    Figure(
+                        "figures/dose_response.png",
+                        "Mean paired ΔAbsRel "
+                        "(arm minus baseline) with its 95% paired t-interval over seeds, against the measured share "
+                        "of moving pixels in the test split; below the dashed line the arm is better.",
+                    ),
+                ],
+            ),
+            Section("The studies", [f"traffic {t:g}: `{r.markdown.relative_to(out)}`" for t, r in studies.items()]),
+            Section("How this was run", [f"Reproduce: `{command}`"]),
+        ],
+    )
+    md, _ = write_report(report, out, stem="dose_response")
+    write_json(
+        out / "dose_response.json",
+        {"traffic": traffics, "points": [asdict(p) for p in points], "command": command},
+    )
+    return DoseResponseResult(out, studies, points, md, table_markdown(table))

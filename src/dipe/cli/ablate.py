@@ -59,13 +59,20 @@ def register(subparsers) -> None:
         default=None,
         help="synthetic benchmark (default: the config's data.root, else OUT/data generated)",
     )
+    p.add_argument(
+        "--traffic",
+        default=None,
+        help="traffic densities of the generated benchmark, comma-separated (e.g. 0,1,4): one ablation per "
+        "density in OUT/traffic<X>/ and a dose-response report (the effect per motion class against the "
+        "measured mover share); --init may contain {traffic}. One value = --synth.traffic",
+    )
     p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)  # the older spelling of --steps
     add_run_options(p, seed=False)
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dipe.apps.ablate import DEFAULT_STEPS, AblationOptions, run_ablation
+    from dipe.apps.ablate import DEFAULT_STEPS, AblationOptions, parse_traffic, run_ablation, run_dose_response
     from dipe.apps.pipeline.checks import check_budget, check_steps, parse_seeds
     from dipe.apps.pipeline.presets import parse_variants
     from dipe.cli.overrides import overrides_of
@@ -78,6 +85,18 @@ def _run(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seed is not None:
         raise ValueError("give --seeds or --seed, not both")
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed or 0]
+    overrides = overrides_of(args)
+    # --synth.KEY VALUE: the generated benchmark's parameters; every other key: the run config
+    synth_changes = {k.partition(".")[2]: v for k, v in overrides.items() if k.startswith("synth.")}
+    overrides = {k: v for k, v in overrides.items() if not k.startswith("synth.")}
+    traffic = parse_traffic(args.traffic) if args.traffic is not None else None
+    if traffic is not None and len(traffic) == 1:
+        synth_changes["traffic"], traffic = traffic[0], None
+    synth = None
+    if synth_changes:
+        from dipe.synth import SynthConfig
+
+        synth = SynthConfig.preset(args.preset, **synth_changes)
     options = AblationOptions(
         out=args.out,
         config=args.config,
@@ -91,10 +110,19 @@ def _run(args: argparse.Namespace) -> int:
         preset=args.preset,
         eval_max_images=args.eval_max_images,
         progress=not args.no_progress,
-        overrides=overrides_of(args),
+        overrides=overrides,
+        synth=synth,
+        traffic=traffic,
     )
     argv = sys.argv[2:] if sys.argv[1:2] == ["ablate"] else []
-    result = run_ablation(options, command=("dipe ablate " + " ".join(shlex.quote(a) for a in argv)).strip())
+    command = ("dipe ablate " + " ".join(shlex.quote(a) for a in argv)).strip()
+    if traffic is not None:
+        span = run_dose_response(options, command=command)
+        print()
+        print(span.table_markdown)
+        print(f"report: {span.markdown.resolve()}")
+        return 0
+    result = run_ablation(options, command=command)
     print()
     print(result.table_markdown)
     print(f"report: {result.html.resolve()}")

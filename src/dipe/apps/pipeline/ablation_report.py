@@ -23,7 +23,7 @@ from dipe.apps.pipeline.results import VariantResult, by_variant
 from dipe.evaluation.compare import paired_difference, seed_comparison
 from dipe.evaluation.metrics import DEPTH_METRICS
 
-__all__ = ["ablation_report", "abs_rel_bars", "diagnostics_section", "main_table", "reading"]
+__all__ = ["ablation_report", "abs_rel_bars", "diagnostics_section", "main_table", "reading", "settings_caption"]
 
 
 def _class_values(result: VariantResult, name: str) -> tuple[dict[str, float], dict[str, float]]:
@@ -216,9 +216,26 @@ def main_table(results: Sequence[VariantResult]) -> Any:
     return Table(
         head,
         rows,
-        caption="All test pixels (median-scaled per image); mean ± standard deviation over seeds.",
+        caption="All test pixels (median-scaled per image); mean ± standard deviation over seeds."
+        + (settings_caption(results[0].settings) if results else ""),
         emphasis=(best,) if results else (),
     )
+
+
+def settings_caption(settings: dict[str, Any]) -> str:
+    """The study's knobs in words, for a table's caption: traffic density and measured mover share, and
+    the mask schedules (empty for a record without settings)."""
+    if not settings:
+        return ""
+    parts = [f"traffic {settings.get('synth.traffic', 1.0):g}"]
+    share = settings.get("test.mover_share")
+    if share is not None:
+        parts[0] += f" (movers {100 * float(share):.1f}% of the test pixels)"
+    schedules = (("trainer.outlier_warmup_steps", "outlier mask"), ("trainer.auto_mask_warmup_steps", "auto-mask"))
+    for key, what in schedules:
+        if settings.get(key):
+            parts.append(f"{what} off for the first {settings[key]} steps ({key})")
+    return " Data and schedule: " + "; ".join(parts) + "."
 
 
 def diagnostics_section(results: Sequence[VariantResult], oracle: Any = None) -> Any:

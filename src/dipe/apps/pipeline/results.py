@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
-__all__ = ["VariantResult", "by_variant", "variant_result"]
+__all__ = ["SEED_KEY", "VariantResult", "by_variant", "check_same_settings", "study_settings", "variant_result"]
 
 
 @dataclass
@@ -39,6 +40,7 @@ class VariantResult:
     target_steps: int = 0
     fingerprint: str = ""
     mask_diagnostics: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)  # study_settings(): what must match to pool runs
 
     @property
     def stopped_early(self) -> bool:
@@ -49,6 +51,61 @@ class VariantResult:
     def from_dict(cls, d: dict[str, Any]) -> VariantResult:
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
+
+
+SEED_KEY = "trainer.seed"
+
+
+def study_settings(config: Any, data_root: Path) -> dict[str, Any]:
+    """What a run's number depends on besides its variant: the data (folder, traffic, measured mover share
+    of the test split), the budget and the schedules. Stored with the run, so that runs are pooled over
+    seeds (or paired against a baseline) only when these agree."""
+    import json
+
+    try:
+        meta = json.loads((Path(data_root) / "dataset.json").read_text())
+    except (OSError, ValueError):
+        meta = {}
+    test = meta.get("statistics", {}).get("test", {})
+    fractions = test.get("label_pixel_fraction", {})
+    t = config.trainer
+    return {
+        "data.root": str(data_root),
+        "synth.traffic": float(meta.get("parameters", {}).get("traffic", 1.0)),
+        "synth.seed": meta.get("seed"),
+        "test.mover_share": test.get("mover_pixel_fraction", round(1.0 - fractions.get("static", 1.0), 5)),
+        "data.size": f"{config.data.width}x{config.data.height}",
+        "data.batch_size": config.data.batch_size,
+        "trainer.max_steps": t.max_steps,
+        "model.init_from": config.model.init_from,
+        "trainer.auto_mask_warmup_steps": t.auto_mask_warmup_steps,
+        "trainer.outlier_warmup_steps": t.outlier_warmup_steps,
+        SEED_KEY: t.seed,
+    }
+
+
+def check_same_settings(results: Sequence[VariantResult], keys: Sequence[str] | None = None) -> None:
+    """Refuse to pool runs as seeds of one arm unless every setting but the seed agrees.
+
+    ``keys``: only these settings must agree (e.g. the data keys, to pair an arm with a baseline); by
+    default all of them. Records written before settings were stored are not compared. The error names
+    the key that differs: runs at another traffic density are a dose-response study, not more seeds.
+    """
+    named = [r for r in results if r.settings]
+    if len(named) < 2:
+        return
+    first = named[0]
+    for r in named[1:]:
+        for key in keys if keys is not None else sorted(set(first.settings) | set(r.settings)):
+            if key == SEED_KEY:
+                continue
+            a, b = first.settings.get(key), r.settings.get(key)
+            if a != b:
+                raise ValueError(
+                    f"cannot pool {first.name} (seed {first.seed}) and {r.name} (seed {r.seed}) as seeds: they "
+                    f"differ in {key!r} ({a!r} vs {b!r}); only the seed may differ between runs compared over "
+                    "seeds (runs at other traffic densities are a dose-response study: dipe ablate --traffic)"
+                )
 
 
 def by_variant(results: Sequence[VariantResult]) -> dict[str, list[VariantResult]]:
@@ -69,6 +126,7 @@ def variant_result(
     seed: int = 0,
     target_steps: int = 0,
     fingerprint: str = "",
+    settings: dict[str, Any] | None = None,
 ) -> VariantResult:
     """The record of a trained and evaluated run; a reused training keeps the time and memory measured
     when it ran (``previous``: the run's earlier record)."""
@@ -104,4 +162,5 @@ def variant_result(
         seed=int(seed),
         target_steps=int(target_steps),
         fingerprint=fingerprint,
+        settings=dict(settings or {}),
     )
