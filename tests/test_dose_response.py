@@ -118,7 +118,7 @@ def test_parse_traffic():
         ("1,1", "twice"),
         ("-1", r"synth traffic must be a number"),
         ("nan", "synth traffic must be"),
-        ("8", "too dense"),
+        ("9", "too dense"),
         ("", "not a number"),
     ):
         with pytest.raises(ValueError, match=message):

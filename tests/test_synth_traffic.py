@@ -136,7 +136,7 @@ def test_share_grows_with_traffic():
         (11.0, r"synth traffic must be a number in \[0, 10\]"),
         (True, r"synth traffic must be a number"),
         ("dense", r"synth traffic must be a number"),
-        (7.0, r"synth traffic 7 is too dense for oncoming_fraction 0.4: .* overlap each other; at most 6.70"),
+        (8.5, r"synth traffic 8.5 is too dense for oncoming_fraction 0.4: .* overlap each other; at most 8.04"),
     ],
 )
 def test_bad_traffic_fails_before_work(value, message, tmp_path):
@@ -152,5 +152,5 @@ def test_bad_traffic_on_the_command_line_is_one_message(tmp_path, capsys):
         assert "synth traffic" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()
     # the limit depends on how many oncoming cars the benchmark plans: fewer, more traffic allowed
-    assert max_traffic(0.1) == 10.0 and max_traffic(1.0) == pytest.approx(2.1)
+    assert max_traffic(0.1) == 10.0 and max_traffic(1.0) == pytest.approx(2.52)
     SynthConfig.preset("tiny", oncoming_fraction=0.1, traffic=9.0)

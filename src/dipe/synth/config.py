@@ -199,9 +199,9 @@ class SynthConfig:
 
 
 MAX_TRAFFIC = 10.0
-# Frames between two oncoming cars (at ~2 m/frame closing speed, about 12 m apart) below which a traffic
+# Frames between two oncoming cars (at ~2 m/frame closing speed, about 10 m apart) below which a traffic
 # plan cannot keep the cars in the oncoming lane from running into each other.
-MIN_ONCOMING_INTERVAL = 6.0
+MIN_ONCOMING_INTERVAL = 5.0
 ONCOMING_DURATION = 18.0  # frames an oncoming car closing at ~2 m/frame spends 5-40 m ahead
 
 
