@@ -310,8 +310,8 @@ def run_dose_response(
 ) -> DoseResponseResult:
     """One ablation per density of ``options.traffic`` (``OUT/traffic<X>/``, each on its own generated
     benchmark), then ``OUT/dose_response.{md,html,json}`` with the table and figure of the effect on each
-    motion class against the measured mover share. ``init`` may contain ``{traffic}``: one warm start per
-    density. Every density, benchmark and init file is checked before any work."""
+    motion class against the measured mover share. ``init`` and ``data`` may contain ``{traffic}``: one
+    warm start and one benchmark per density. Every density, benchmark and init file is checked before any work."""
     import dataclasses
 
     from dipe.apps.pipeline.dose_response import dose_response, dose_response_figure, dose_response_table
@@ -320,10 +320,10 @@ def run_dose_response(
     from dipe.synth import SynthConfig
 
     traffics = parse_traffic(options.traffic or [1.0])
-    if options.data is not None and len(traffics) > 1:
+    if options.data is not None and len(traffics) > 1 and "{traffic}" not in str(options.data):
         raise ValueError(
             f"--data names one benchmark but --traffic asks for {len(traffics)} densities; leave --data out "
-            "(each density's benchmark is generated in OUT/traffic<X>/data)"
+            "(each density's benchmark is generated in OUT/traffic<X>/data) or put {traffic} in it"
         )
     base = options.synth if options.synth is not None else SynthConfig.preset(options.preset)
     synths = {t: base.with_(traffic=t) for t in traffics}
