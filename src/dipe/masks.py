@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["auto_mask", "in_image_mask", "min_reprojection_mask", "outlier_mask"]
+__all__ = ["auto_mask", "in_image_mask", "min_reprojection_mask", "outlier_mask", "outlier_mask_over_kept"]
 
 
 def _expect_views(name: str, t: Tensor) -> None:
@@ -38,6 +38,41 @@ def outlier_mask(errors: Tensor, lower: float = 1.0, upper: float = 0.5) -> Tens
     lo = (mu - lower * sigma).view(-1, 1, 1, 1, 1)
     hi = (mu + upper * sigma).view(-1, 1, 1, 1, 1)
     e = errors.detach().float()
+    return (e > lo) & (e < hi)
+
+
+@torch.no_grad()
+def outlier_mask_over_kept(errors: Tensor, keep: Tensor, lower: float = 1.0, upper: float = 0.5) -> Tensor:
+    """A variant of the outlier mask (not the paper's): ``mu`` and ``sigma`` over the pixels the other
+    masks keep (``keep``, e.g. their product), per training sample over all its source views; the band
+    ``mu - lower*sigma < PE_s < mu + upper*sigma`` is then applied to every pixel.
+
+    Why: the paper's statistics include pixels that the in-image, auto- and minimum-reprojection masks
+    drop anyway (out-of-view borders, static frames, occlusions), whose large or tiny errors widen
+    ``sigma`` and shift ``mu``; over the kept pixels the band measures only what the loss would see. A
+    sample with fewer than 2 kept pixels falls back to all its pixels.
+
+    Shapes: ``errors [B, S, 1, H, W]``, ``keep bool [B, S, 1, H, W]`` -> ``bool [B, S, 1, H, W]``.
+    """
+    _expect_views("errors", errors)
+    if keep.shape != errors.shape:
+        raise ValueError(f"keep must have the shape of errors {tuple(errors.shape)}, got {tuple(keep.shape)}")
+    if lower < 0 or upper < 0:
+        raise ValueError(
+            f"outlier thresholds are non-negative multiples of sigma (band mu - l*sigma .. mu + u*sigma); "
+            f"got lower={lower}, upper={upper}"
+        )
+    e = errors.detach().float()
+    flat = e.reshape(e.shape[0], -1)
+    w = keep.reshape(keep.shape[0], -1).to(flat.dtype)
+    n = w.sum(dim=1)
+    few = n < 2
+    w = torch.where(few[:, None], torch.ones_like(w), w)
+    n = w.sum(dim=1)
+    mu = (flat * w).sum(dim=1) / n
+    sigma = (((flat - mu[:, None]) ** 2 * w).sum(dim=1) / (n - 1)).sqrt()
+    lo = (mu - lower * sigma).view(-1, 1, 1, 1, 1)
+    hi = (mu + upper * sigma).view(-1, 1, 1, 1, 1)
     return (e > lo) & (e < hi)
 
 

@@ -22,7 +22,7 @@ from torch import Tensor
 from torch.utils.checkpoint import checkpoint
 
 from dipe.geometry import disp_to_depth, scale_intrinsics, warp
-from dipe.masks import auto_mask, in_image_mask, min_reprojection_mask, outlier_mask
+from dipe.masks import auto_mask, in_image_mask, min_reprojection_mask, outlier_mask, outlier_mask_over_kept
 from dipe.photometric import photometric_error, smoothness_loss
 
 __all__ = [
@@ -42,6 +42,7 @@ __all__ = [
 MULTISCALE_MODES = ("weighted", "full_resolution", "plain")
 NORMALISATIONS = ("batch", "sample")
 MASK_NAMES = ("outlier", "in_image", "auto", "min_reprojection")
+OUTLIER_STATISTICS = ("all", "kept")
 NORMALISER_EPS = 1e-7
 
 
@@ -52,6 +53,9 @@ class ObjectiveConfig:
     outlier_mask: bool = True
     outlier_lower: float = 1.0  # l
     outlier_upper: float = 0.5  # u
+    # Where mu and sigma of the outlier band come from: "all" pixels of the sample (the paper), or "kept":
+    # only the pixels the other enabled masks keep (dipe.masks.outlier_mask_over_kept; not the paper).
+    outlier_statistics: str = "all"
     in_image_mask: bool = True
     auto_mask: bool = True
     min_reprojection: bool = True
@@ -81,6 +85,10 @@ class ObjectiveConfig:
             raise ValueError(
                 f"objective.outlier_lower/upper must be >= 0 (band mu - l*sigma .. mu + u*sigma), "
                 f"got {self.outlier_lower}, {self.outlier_upper}"
+            )
+        if self.outlier_statistics not in OUTLIER_STATISTICS:
+            raise ValueError(
+                f"objective.outlier_statistics must be one of {OUTLIER_STATISTICS}, got {self.outlier_statistics!r}"
             )
         if not 1 <= self.num_scales <= 6:
             raise ValueError(f"objective.num_scales must be in 1..6, got {self.num_scales}")
@@ -281,19 +289,24 @@ def dipe_objective(
         else:
             errors = photometric_error(warped, target[:, None], config.ssim_weight)  # [B, S, 1, h, w]
 
-        masks: dict[str, Tensor] = {}
+        others: dict[str, Tensor] = {}
         identity = None
-        if config.outlier_mask:
-            masks["outlier"] = outlier_mask(errors, config.outlier_lower, config.outlier_upper)
         if config.in_image_mask:
-            masks["in_image"] = in_image_mask(grid)
+            others["in_image"] = in_image_mask(grid)
         if config.auto_mask:
             if level not in identity_cache:  # unwarped errors depend only on the resolution: once per level
                 identity_cache[level] = photometric_error(sources, target[:, None], config.ssim_weight).detach()
             identity = identity_cache[level]
-            masks["auto"] = auto_mask(errors, identity)
+            others["auto"] = auto_mask(errors, identity)
         if config.min_reprojection:
-            masks["min_reprojection"] = min_reprojection_mask(errors)
+            others["min_reprojection"] = min_reprojection_mask(errors)
+        masks: dict[str, Tensor] = {}
+        if config.outlier_mask and config.outlier_statistics == "kept":
+            kept = final_mask(others.values(), errors)
+            masks["outlier"] = outlier_mask_over_kept(errors, kept, config.outlier_lower, config.outlier_upper)
+        elif config.outlier_mask:
+            masks["outlier"] = outlier_mask(errors, config.outlier_lower, config.outlier_upper)
+        masks.update(others)
         final = final_mask(masks.values(), errors)
         masks["final"] = final
         for name, m in masks.items():
