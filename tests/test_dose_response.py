@@ -103,6 +103,16 @@ def test_dose_response_table_and_figure(tmp_path):
     assert path.stat().st_size > 5000
 
 
+def test_a_class_without_pixels_is_left_out():
+    runs = [_run("baseline", s, 0.13, 0.4, 0.0) for s in range(2)] + [
+        _run("outlier", s, 0.12, 0.3, 0.0) for s in range(2)
+    ]
+    for r in runs:
+        r.depth["oncoming"]["abs_rel"] = None  # what the evaluation stores for a class with no test pixels
+    points = dose_response({0.0: runs})
+    assert {p.pixel_class for p in points} == {"all", "static", "same_direction"}
+
+
 def test_the_table_records_traffic_and_the_schedule():
     runs = [_run("baseline", 0, 0.13, 0.4, 4.0, **{"trainer.outlier_warmup_steps": 50})]
     caption = main_table(runs).caption

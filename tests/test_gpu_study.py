@@ -51,7 +51,7 @@ def test_gpu_study_dry_run_prints_the_table_and_the_figure(tmp_path):
         capture_output=True,
         text=True,
         env=env,
-        timeout=1500,
+        timeout=2400,  # seconds on an idle 2-core machine; measured 30 min on a starved shared one
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     table = [s for s in proc.stdout.splitlines() if s.startswith("| ")]
@@ -61,6 +61,6 @@ def test_gpu_study_dry_run_prints_the_table_and_the_figure(tmp_path):
     assert {("0", "outlier", "all pixels"), ("4", "outlier", "oncoming")} <= warm
     scratch = {r[3] for r in rows if r[0] == "from scratch"}
     assert scratch == {"outlier", "outlier+warmup"}
-    assert all(len(r[6].split(" / ")) == 2 for r in rows)  # two seeds paired in every row
+    assert all(len(r[7].split(" / ")) == 2 for r in rows)  # two seeds paired in every row
     assert (out / "dose_response.png").stat().st_size > 5000
     assert "figure:" in proc.stdout and "estimate (before the run)" in proc.stdout

@@ -146,7 +146,10 @@ class DosePoint:
 
 
 def _per_seed(runs: Sequence[VariantResult], pixel_class: str) -> dict[int, float]:
-    return {r.seed: float(r.depth[pixel_class]["abs_rel"]) for r in runs if pixel_class in r.depth}
+    """Seed -> AbsRel of ``pixel_class``; a class without pixels in the test split (no movers at traffic
+    0) has no value and is left out."""
+    values = {r.seed: r.depth.get(pixel_class, {}).get("abs_rel") for r in runs}
+    return {s: float(v) for s, v in values.items() if isinstance(v, int | float) and math.isfinite(v)}
 
 
 def dose_response(studies: Mapping[float, Sequence[VariantResult]], baseline: str = "baseline") -> list[DosePoint]:
@@ -245,7 +248,7 @@ def dose_response_figure(points: Sequence[DosePoint], path: str | Path, title: s
 
     classes = [c for c in CLASSES if any(p.pixel_class == c for p in points)]
     arms = list(dict.fromkeys(p.arm for p in points))
-    fig, axes = plt.subplots(1, max(1, len(classes)), figsize=(3.2 * max(1, len(classes)), 3.0), sharey=False)
+    fig, axes = plt.subplots(1, max(1, len(classes)), figsize=(3.2 * max(1, len(classes)), 3.0), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, cls in zip(axes, classes, strict=False):
         for i, arm in enumerate(arms):
