@@ -57,8 +57,11 @@ def intrinsics(config: SynthConfig) -> np.ndarray:
 
 def sequence_scene(config: SynthConfig, split: str, index: int) -> Scene:
     """The scene of one sequence: a pure function of ``(seed, split, index)`` and the parameters."""
-    rng = np.random.default_rng(np.random.SeedSequence([config.seed, SPLITS.index(split), index]))
-    return build_scene(config, config.frames(split), rng)
+    entropy = [config.seed, SPLITS.index(split), index]
+    rng = np.random.default_rng(np.random.SeedSequence(entropy))
+    # what another traffic density adds or removes: a stream of its own (the seed sequence's first child)
+    traffic_rng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(0,)))
+    return build_scene(config, config.frames(split), rng, traffic_rng)
 
 
 def render_sequence(

@@ -421,8 +421,11 @@ def _scale_traffic(
     return convoy + cars + crossers, list(streets)
 
 
-def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) -> Scene:
-    """Lay out one street and the camera's drive along it."""
+def build_scene(
+    config: SynthConfig, n_frames: int, rng: np.random.Generator, traffic_rng: np.random.Generator | None = None
+) -> Scene:
+    """Lay out one street and the camera's drive along it; ``traffic_rng`` draws what a traffic other
+    than 1 changes (default: the first child of ``rng``'s seed sequence)."""
     # --- road
     if config.curvature > 0 and rng.random() < 0.75:
         k = 2
@@ -480,7 +483,8 @@ def build_scene(config: SynthConfig, n_frames: int, rng: np.random.Generator) ->
     if config.traffic == 1.0:
         movers = ([lead] if lead is not None else []) + [m for _, m in oncoming] + [m for _, m in crossing]
     else:
-        movers, crossings = _scale_traffic(config, rng.spawn(1)[0], t, z, lead, oncoming, crossing, crossings)
+        extra = traffic_rng if traffic_rng is not None else rng.spawn(1)[0]
+        movers, crossings = _scale_traffic(config, extra, t, z, lead, oncoming, crossing, crossings)
 
     # --- static street
     b = _Builder()
