@@ -57,8 +57,11 @@ def intrinsics(config: SynthConfig) -> np.ndarray:
 
 def sequence_scene(config: SynthConfig, split: str, index: int) -> Scene:
     """The scene of one sequence: a pure function of ``(seed, split, index)`` and the parameters."""
-    rng = np.random.default_rng(np.random.SeedSequence([config.seed, SPLITS.index(split), index]))
-    return build_scene(config, config.frames(split), rng)
+    entropy = [config.seed, SPLITS.index(split), index]
+    rng = np.random.default_rng(np.random.SeedSequence(entropy))
+    # what another traffic density adds or removes: a stream of its own (the seed sequence's first child)
+    traffic_rng = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(0,)))
+    return build_scene(config, config.frames(split), rng, traffic_rng)
 
 
 def render_sequence(
@@ -150,6 +153,7 @@ def _aggregate(per_frame: list[dict]) -> dict:
         "frames_with_oncoming_5_40m": int(sum(s["oncoming"] for s in per_frame)),
         "fraction_with_oncoming_5_40m": round(sum(s["oncoming"] for s in per_frame) / n, 4),
         "label_pixel_fraction": {LABEL_NAMES[k]: round(float(labels[k]) / total, 5) for k in range(4)},
+        "mover_pixel_fraction": round(float(labels[1:].sum()) / total, 5),
         "sky_pixel_fraction": round(sky / total, 5),
         "depth_histogram": {"bin_edges_m": DEPTH_BINS, "pixels": hist.astype(int).tolist()},
     }
@@ -262,6 +266,7 @@ def generate(
         "depth_png_scale": DEPTH_SCALE,
         "motion_labels": {str(k): v for k, v in LABEL_NAMES.items()},
         "oncoming_range_m": list(ONCOMING_RANGE),
+        "traffic": config.traffic,
         "splits": sequences,
         "frames_per_sequence": {s: config.frames(s) for s in SPLITS},
         "statistics": {"all": _aggregate(everything), **per_split},
