@@ -32,6 +32,7 @@ __all__ = [
     "STOP_STEPS",
     "STOP_TIME",
     "RunClock",
+    "StopRecord",
     "RunProgress",
     "StepProgressBar",
     "TimeCap",
@@ -45,6 +46,33 @@ STOP_EPOCHS = "epochs"  # trainer.max_epochs reached
 STOP_TIME = "time"  # trainer.max_time (the time cap) ran out first: under-trained
 STOP_INTERRUPTED = "interrupted"
 STOP_OTHER = "other"  # something else set trainer.should_stop (a callback)
+
+
+@dataclass(kw_only=True)
+class StopRecord:
+    """Why a training stopped and how fast it ran, carried by the library's result
+    (:class:`dipe.training.run.TrainResult`) and the applications' record of a stage alike.
+
+    ``stop_reason``: ``"steps"``, ``"epochs"``, ``"time"`` (the time cap), ...; ``steps_planned``: the steps
+    the config asks for; ``seconds_per_step``: the measured wall time per step after the first (NaN: too
+    few steps); ``time_cap_s``: the cap (None: none); ``first_step_s``: the first step's wall time."""
+
+    stop_reason: str = ""
+    steps_planned: int = 0
+    seconds_per_step: float = math.nan
+    time_cap_s: float | None = None
+    first_step_s: float = math.nan
+
+    @property
+    def stopped_by_time_cap(self) -> bool:
+        return self.stop_reason == STOP_TIME
+
+    def stop_message(self) -> str:
+        """``stopped by the time cap ... at step K of N: under-trained; the full run takes about ...``."""
+        return stop_message(
+            self.stop_reason, getattr(self, "global_step", 0), self.steps_planned, self.seconds_per_step,
+            self.time_cap_s, self.first_step_s,
+        )
 
 
 def format_duration(seconds: float) -> str:

@@ -7,7 +7,6 @@ Run folder layout (``config.run_dir``): ``config.yaml``, ``checkpoints/last.ckpt
 
 from __future__ import annotations
 
-import math
 import os
 import time
 import warnings
@@ -18,41 +17,20 @@ from typing import Any
 import torch
 
 from dipe.config import RunConfig, config_from_dict, parse_keep_checkpoints, parse_max_time, save_config
+from dipe.training.progress import StopRecord
 
 __all__ = ["TrainResult", "resolve_resume", "train"]
 
 
 @dataclass
-class TrainResult:
-    """Where the run is and how far it got."""
+class TrainResult(StopRecord):
+    """Where the run is and how far it got (and, from :class:`StopRecord`, why it stopped)."""
 
     run_dir: Path
     last_checkpoint: Path
     global_step: int
     epoch: int
     metrics: dict[str, float] = field(default_factory=dict)
-    # Why it stopped (dipe.training.progress: "steps", "epochs", "time", ...), the steps it was set up for,
-    # the measured wall time per step after the first (NaN: too few steps), the time cap (None: none).
-    stop_reason: str = ""
-    steps_planned: int = 0
-    seconds_per_step: float = math.nan
-    time_cap_s: float | None = None
-    first_step_s: float = math.nan
-
-    @property
-    def stopped_by_time_cap(self) -> bool:
-        from dipe.training.progress import STOP_TIME
-
-        return self.stop_reason == STOP_TIME
-
-    def stop_message(self) -> str:
-        """``stopped by the time cap ... at step K of N: under-trained; the full run takes about ...``."""
-        from dipe.training.progress import stop_message
-
-        return stop_message(
-            self.stop_reason, self.global_step, self.steps_planned, self.seconds_per_step, self.time_cap_s,
-            self.first_step_s,
-        )
 
 
 def resolve_resume(resume: str | os.PathLike | None, run_dir: Path) -> Path | None:

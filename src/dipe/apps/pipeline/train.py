@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from dipe.atomic import atomic_write_text
+from dipe.training.progress import StopRecord
 
 __all__ = ["DONE_MARKER", "TrainingOutcome", "same_settings", "settings_fingerprint", "train_stage"]
 
@@ -25,13 +26,10 @@ Printer = Callable[[str], None]
 
 
 @dataclass
-class TrainingOutcome:
-    """How the training stage ended: the checkpoint to evaluate and what was done to get it.
-
-    ``stop_reason``: why training stopped (:mod:`dipe.training.progress`: ``"steps"``, ``"epochs"``,
-    ``"time"`` for the time cap); ``steps_planned``: the steps the config asks for; ``seconds_per_step``:
-    the measured wall time per step after the first (NaN: too few steps); ``time_cap_s``: the cap (None:
-    none). A run the cap stopped before its first step has ``global_step`` 0 and nothing to evaluate."""
+class TrainingOutcome(StopRecord):
+    """How the training stage ended: the checkpoint to evaluate and what was done to get it; why it
+    stopped and how fast it ran come from :class:`~dipe.training.progress.StopRecord`. A run the cap
+    stopped before its first step has ``global_step`` 0 and nothing to evaluate."""
 
     checkpoint: Path
     global_step: int
@@ -39,26 +37,6 @@ class TrainingOutcome:
     wall_s: float  # of this call (0 when a finished run was reused)
     status: str  # "trained", "resumed", "reused"
     pretrained: str = "scratch"
-    stop_reason: str = ""
-    steps_planned: int = 0
-    seconds_per_step: float = math.nan
-    time_cap_s: float | None = None
-    first_step_s: float = math.nan
-
-    @property
-    def stopped_by_time_cap(self) -> bool:
-        from dipe.training.progress import STOP_TIME
-
-        return self.stop_reason == STOP_TIME
-
-    def stop_message(self) -> str:
-        """The library's sentence: ``stopped by the time cap ... at step K of N: under-trained; ...``."""
-        from dipe.training.progress import stop_message
-
-        return stop_message(
-            self.stop_reason, self.global_step, self.steps_planned, self.seconds_per_step, self.time_cap_s,
-            self.first_step_s,
-        )
 
 
 def settings_fingerprint(config: Any) -> str:
@@ -114,11 +92,11 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
             0.0,
             "reused",
             str(info.get("pretrained", "scratch")),
-            str(info.get("stop_reason", "")),
-            int(info.get("steps_planned", 0)),
-            math.nan if spd is None else float(spd),
-            info.get("time_cap_s"),
-            math.nan if first is None else float(first),
+            stop_reason=str(info.get("stop_reason", "")),
+            steps_planned=int(info.get("steps_planned", 0)),
+            seconds_per_step=math.nan if spd is None else float(spd),
+            time_cap_s=info.get("time_cap_s"),
+            first_step_s=math.nan if first is None else float(first),
         )
     resume = None
     if same and last.is_file():
@@ -142,11 +120,11 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
         wall,
         "resumed" if resume else "trained",
         pretrained,
-        result.stop_reason,
-        result.steps_planned,
-        result.seconds_per_step,
-        result.time_cap_s,
-        result.first_step_s,
+        stop_reason=result.stop_reason,
+        steps_planned=result.steps_planned,
+        seconds_per_step=result.seconds_per_step,
+        time_cap_s=result.time_cap_s,
+        first_step_s=result.first_step_s,
     )
     if result.global_step == 0:
         return outcome  # nothing trained: no marker, and nothing for the caller to evaluate
