@@ -44,3 +44,25 @@ def test_config_keys_override_the_automatic_choice():
 def test_negative_thread_count_is_refused_by_name():
     with pytest.raises(ValueError, match="trainer.cpu_threads"):
         load_config(None, {"trainer.cpu_threads": -1})
+
+
+def test_memory_format_auto_follows_the_isa_and_the_size():
+    """channels_last wins on AVX-512/AMX and at 160x64 on AVX2; it loses on AVX2 from 320x96 up (measured)."""
+    from dipe.training.device import resolve_channels_last
+
+    assert resolve_channels_last("auto", "AVX2", 64, 160)  # the demo: 1.22 s NHWC against 1.32-1.36 s NCHW
+    assert not resolve_channels_last("auto", "AVX2", 96, 320)  # 3.28 s against 3.07 s
+    assert not resolve_channels_last("auto", "AVX2", 192, 640)  # 8.51 s against 7.25 s
+    assert resolve_channels_last("auto", "AMX", 192, 640) and resolve_channels_last("auto", "AVX-512", 192, 640)
+    assert resolve_channels_last("auto", "AVX2", 192, 640, accelerator="gpu")
+    assert resolve_channels_last(True, "AVX2", 192, 640) and not resolve_channels_last(False, "AMX", 64, 160)
+    kitti = cpu_layout(TrainerConfig(), flags=AVX2, cores=2, size=(192, 640))
+    assert not kitti.channels_last and "NCHW (trainer.channels_last: auto for AVX2)" in kitti.summary("32", auto=True)
+    assert cpu_layout(TrainerConfig(), flags=AMX, cores=2, size=(192, 640)).channels_last
+
+
+def test_memory_format_takes_true_false_or_auto_only():
+    assert load_config(None, {"trainer.channels_last": False}).trainer.channels_last is False
+    assert load_config(None, {}).trainer.channels_last == "auto"
+    with pytest.raises(ValueError, match="trainer.channels_last"):
+        load_config(None, {"trainer.channels_last": "nhwc"})

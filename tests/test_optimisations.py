@@ -175,8 +175,10 @@ def test_fused_adam_takes_the_same_steps_as_the_per_parameter_loop():
         for opt in optimisers:
             opt.step()
     assert max((p - s).abs().max().item() for p, s in zip(fused_net.parameters(), start, strict=True)) > 1e-3
+    # To float rounding: 2 ulp relative (a 1-ulp difference of a weight near 1 is 1.19e-7, above any atol
+    # of 1e-7; seen with NCHW weights, which trainer.channels_last: auto picks at 640x192 on AVX2).
     for a, b in zip(fused_net.parameters(), loop_net.parameters(), strict=True):
-        torch.testing.assert_close(a, b, rtol=0, atol=1e-7)
+        torch.testing.assert_close(a, b, rtol=2.4e-7, atol=1e-7)
 
 
 def test_box_filter_and_its_backward_equal_average_pooling():

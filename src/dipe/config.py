@@ -146,7 +146,10 @@ class TrainerConfig:
     # convolutions use TF32 on Ampere and newer (10 mantissa bits, ~1e-3 relative); "highest": full fp32.
     matmul_precision: str = "high"
     cudnn_benchmark: bool = True  # cuDNN picks the fastest kernels for the fixed training size (CUDA only)
-    channels_last: bool = True  # NHWC activations: faster convolutions (measured in BENCHMARKS.md), same loss
+    # NHWC activations (same loss): true, false, or "auto": decided from the CPU's ISA and the training size
+    # (dipe.training.device.resolve_channels_last; it wins on AVX-512/AMX and at small sizes on AVX2, and
+    # loses 6-17% on AVX2 from 320x96 up: BENCHMARKS.md); channels_last on a GPU.
+    channels_last: bool | str = "auto"
     # Intra-op threads of a CPU run; 0: the cores this process may use (its affinity). Printed in the
     # run summary with the CPU's ISA (dipe.training.device.cpu_layout).
     cpu_threads: int = 0
@@ -642,6 +645,8 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(
             f"config key 'trainer.checkpoint_every_n_steps' must be >= 0, got {t.checkpoint_every_n_steps}"
         )
+    if not isinstance(t.channels_last, bool) and t.channels_last != "auto":
+        raise ValueError(f"config key 'trainer.channels_last' must be true, false or auto, got {t.channels_last!r}")
     if t.cpu_threads < 0:
         raise ValueError(f"config key 'trainer.cpu_threads' must be >= 0 (0: every usable core), got {t.cpu_threads}")
     if t.auto_mask_warmup_steps < 0:

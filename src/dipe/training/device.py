@@ -32,6 +32,7 @@ __all__ = [
     "cuda_capability",
     "device_settings",
     "pick_precision",
+    "resolve_channels_last",
     "resolve_device",
     "resolve_precision",
 ]
@@ -178,7 +179,9 @@ class CpuLayout:
     native_bf16: bool
     channels_last: bool
 
-    def summary(self, precision: str) -> str:
+    def summary(self, precision: str, auto: bool = False) -> str:
+        """The run summary's line; ``auto``: the memory format was chosen here (``channels_last: auto``)."""
+        auto = f": auto for {self.isa}" if auto else ""
         fast = "bf16-mixed" if self.native_bf16 else "32"
         why = (
             "native bf16" if self.native_bf16 else f"no native bf16 on {self.isa}: bf16-mixed would be emulated, slower"
@@ -186,24 +189,48 @@ class CpuLayout:
         hint = "" if precision == fast else f"; the fast precision here is {fast} (trainer.precision)"
         return (
             f"cpu: {self.cpu} ({self.isa}), {self.threads} threads (trainer.cpu_threads), "
-            f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last), "
+            f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last{auto}), "
             f"precision {precision} [{why}{hint}]"
         )
 
 
-def cpu_layout(trainer: TrainerConfig, flags: set[str] | None = None, cores: int | None = None) -> CpuLayout:
-    """The :class:`CpuLayout` of a CPU run; ``flags`` and ``cores`` are read from the machine unless given
-    (tests pass them). Threads default to the usable cores: torch's own default counts the machine's
-    cores, which oversubscribes a process that a container or ``taskset`` limits to fewer."""
+# On AVX2 (no AVX-512) oneDNN's NHWC convolutions win only on small maps: the step at 160x64 batch 8 took
+# 1.22 s channels_last against 1.32-1.36 s NCHW, at 320x96 batch 8 3.28 against 3.07 s, at 640x192 batch 4
+# 8.51 against 7.25 s (AMD EPYC Zen 3, fp32, BENCHMARKS.md). Below this many pixels per image: NHWC.
+AVX2_CHANNELS_LAST_MAX_PIXELS = 160 * 96
+
+
+def resolve_channels_last(setting: bool | str, isa: str, height: int, width: int, accelerator: str = "cpu") -> bool:
+    """``trainer.channels_last``: a bool is kept; ``auto`` is True on a GPU and on CPUs with AVX-512 or AMX
+    (measured faster at every size on the Xeon), and on other CPUs only for images of at most
+    :data:`AVX2_CHANNELS_LAST_MAX_PIXELS` pixels."""
+    if isinstance(setting, bool):
+        return setting
+    if accelerator != "cpu" or isa in ("AMX", "AVX-512 BF16", "AVX-512"):
+        return True
+    return height * width <= AVX2_CHANNELS_LAST_MAX_PIXELS
+
+
+def cpu_layout(
+    trainer: TrainerConfig,
+    flags: set[str] | None = None,
+    cores: int | None = None,
+    size: tuple[int, int] = (64, 160),
+) -> CpuLayout:
+    """The :class:`CpuLayout` of a CPU run training at ``size`` (height, width); ``flags`` and ``cores`` are
+    read from the machine unless given (tests pass them). Threads default to the usable cores: torch's own
+    default counts the machine's cores, which oversubscribes a process that a container or ``taskset``
+    limits to fewer."""
     flags = cpu_flags() if flags is None else set(flags)
     cores = usable_cores() if cores is None else int(cores)
     threads = trainer.cpu_threads if trainer.cpu_threads > 0 else cores
+    isa = cpu_isa(flags)
     return CpuLayout(
         cpu=cpu_name(),
-        isa=cpu_isa(flags),
+        isa=isa,
         threads=threads,
         native_bf16=bool(NATIVE_BF16_FLAGS & flags),
-        channels_last=bool(trainer.channels_last),
+        channels_last=resolve_channels_last(trainer.channels_last, isa, *size),
     )
 
 

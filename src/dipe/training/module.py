@@ -107,7 +107,9 @@ def validation_depth_metrics(
 class DiPEModule(L.LightningModule):
     """Depth and pose networks trained with the DiPE objective."""
 
-    def __init__(self, config: RunConfig | dict[str, Any], pretrained: str | None = None) -> None:
+    def __init__(
+        self, config: RunConfig | dict[str, Any], pretrained: str | None = None, channels_last: bool | None = None
+    ) -> None:
         super().__init__()
         self.config = config if isinstance(config, RunConfig) else config_from_dict(config)
         self.depth_net, self.pose_net = build_networks(self.config, pretrained)
@@ -117,7 +119,13 @@ class DiPEModule(L.LightningModule):
                 net.validate = False
         self.objective_fn = dipe_objective
         t = self.config.trainer
-        if t.channels_last:
+        if channels_last is None:  # not decided by the caller (dipe.training.run): decide for this CPU
+            from dipe.system import cpu_isa
+            from dipe.training.device import resolve_channels_last
+
+            d = self.config.data
+            channels_last = resolve_channels_last(t.channels_last, cpu_isa(), d.height, d.width)
+        if channels_last:
             self.depth_net.to(memory_format=torch.channels_last)
             self.pose_net.to(memory_format=torch.channels_last)
         if t.compile in ("objective", "all"):

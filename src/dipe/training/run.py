@@ -98,6 +98,7 @@ def train(
         cpu_layout,
         cuda_capability,
         device_settings,
+        resolve_channels_last,
     )
     from dipe.training.module import DiPEModule
     from dipe.training.progress import RunClock, StepProgressBar, TimeCap
@@ -116,8 +117,13 @@ def train(
     data_check = check_training_data(datasets, config)  # folder and video data: refused when unusable
     n_val = len(datasets.val) if datasets.val is not None else 0  # type: ignore[arg-type]
 
+    size = (config.data.height, config.data.width)
+    layout = cpu_layout(t, size=size) if accelerator == "cpu" else None
+    channels_last = (
+        layout.channels_last if layout is not None else resolve_channels_last(t.channels_last, "", *size, "gpu")
+    )
     L.seed_everything(t.seed, workers=True, verbose=False)
-    module = DiPEModule(config)
+    module = DiPEModule(config, channels_last=channels_last)
     if config.model.init_from and ckpt_path is None:  # a new run from another run's weights (fresh optimiser)
         from dipe.training.init_from import init_from_checkpoint
 
@@ -183,7 +189,6 @@ def train(
         # (atomic adds): warn there instead of failing; the guarantee is in docs/gpu.md.
         deterministic = True if accelerator == "cpu" else "warn"
     apply_device_settings(settings)
-    layout = cpu_layout(t) if accelerator == "cpu" else None
     if layout is not None:
         torch.set_num_threads(layout.threads)
 
@@ -217,7 +222,7 @@ def train(
             f"strategy {t.strategy}, precision {settings.precision}" + (", deterministic" if t.deterministic else "")
         )
         if layout is not None:
-            printer(f"  {layout.summary(settings.precision)}")
+            printer(f"  {layout.summary(settings.precision, auto=t.channels_last == 'auto')}")
         for note in settings.notes:
             printer(f"  note: {note}")
         if t.compile == "all" and trainer.world_size > 1:
