@@ -26,13 +26,13 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from dipe.atomic import atomic_folder
 from dipe.data.folder import FolderDataset, check_size
 from dipe.data.measure import FrameMeasures, Measurer
 
@@ -199,8 +199,7 @@ def decode_video(path: str | Path, cache: str | Path | None = None, stride: int 
     for stale in cache.glob(f".{folder.name}.*.tmp"):  # what an interrupted decode left
         shutil.rmtree(stale, ignore_errors=True)
     print_fp = fingerprint(path)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=cache))
-    try:
+    with atomic_folder(folder) as tmp:
         measurer = Measurer()
         indices: list[int] = []
         for i, rgb in enumerate(iter_video_frames(path)):
@@ -226,12 +225,6 @@ def decode_video(path: str | Path, cache: str | Path | None = None, stride: int 
             "measures": measurer.result().to_dict(),
         }
         (tmp / _MANIFEST).write_text(json.dumps(manifest))
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     decoded = _load_manifest(folder, path, stride)
     if decoded is None:  # the video changed while it was decoded
         raise ValueError(f"{path}: the file changed while it was being decoded; run again")

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from torch import Tensor, nn
 
+from dipe.atomic import atomic_folder
 from dipe.config import RunConfig, config_from_dict, config_to_yaml
 from dipe.mapping_file import read_mapping
 
@@ -95,25 +94,13 @@ def save_model_folder(
     for prefix, net in (("depth_net.", depth_net), ("pose_net.", pose_net)):
         for k, v in net.state_dict().items():
             tensors[prefix + k.replace("_orig_mod.", "")] = v.detach().cpu().contiguous().clone()
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         meta = {"format": FORMAT, "dipe_version": __version__, "name": config.name}
         save_file(tensors, str(tmp / WEIGHTS_FILE), metadata=meta)
         (tmp / CONFIG_FILE).write_text(config_to_yaml(config))
         (tmp / CARD_FILE).write_text(_card(config, metrics, source, notes))
         if metrics:
             (tmp / "metrics.json").write_text(json.dumps(dict(metrics), indent=2, default=str) + "\n")
-        mask = os.umask(0)
-        os.umask(mask)
-        for f in tmp.iterdir():
-            os.chmod(f, 0o666 & ~mask)
-        os.chmod(tmp, 0o777 & ~mask)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
