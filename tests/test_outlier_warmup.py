@@ -7,9 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
-import lightning as L
 import pytest
-from test_train_fixtures import make_tiny_dataset, tiny_overrides
+from test_train_fixtures import StopAfter, make_tiny_dataset, tiny_overrides
 
 import dipe.training.module as module_mod
 from dipe.config import load_config
@@ -44,15 +43,6 @@ class _Recorder:
             return out
 
         monkeypatch.setattr(module_mod, "compute_losses", recording)
-
-
-class _StopAfter(L.Callback):
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step == self.step:
-            trainer.should_stop = True
 
 
 def test_schedule_is_a_function_of_the_step(data_root, tmp_path):
@@ -110,7 +100,7 @@ def test_schedule_switches_at_the_right_step_across_a_resume(data_root, tmp_path
         **{"trainer.outlier_warmup_steps": 3, "trainer.max_steps": 5, "trainer.checkpoint_every_n_steps": 2},
     )
     first = _Recorder(monkeypatch)
-    assert train(cfg, printer=lambda s: None, extra_callbacks=[_StopAfter(2)]).global_step == 2
+    assert train(cfg, printer=lambda s: None, extra_callbacks=[StopAfter(2)]).global_step == 2
     assert [on for _, on, _ in first.seen] == [False, False]
     resumed = _Recorder(monkeypatch)
     lines: list[str] = []

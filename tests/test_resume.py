@@ -11,10 +11,9 @@ import subprocess
 import sys
 import time
 
-import lightning as L
 import pytest
 import torch
-from test_train_fixtures import make_tiny_dataset, tiny_overrides
+from test_train_fixtures import StopAfter, make_tiny_dataset, tiny_overrides
 
 from dipe.config import load_config
 from dipe.training import train
@@ -103,23 +102,12 @@ def test_sigkill_then_resume_last_matches_an_uninterrupted_run(data, reference, 
     assert not [p.name for p in (run / "checkpoints").iterdir() if p.name.startswith(".")]
 
 
-class _StopAfter(L.Callback):
-    """Stops the loop after ``step`` as ``max_time`` does: mid-epoch, then Lightning's epoch-end hooks run."""
-
-    def __init__(self, step: int) -> None:
-        self.step = step
-
-    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if trainer.global_step == self.step:
-            trainer.should_stop = True
-
-
 @pytest.mark.slow
 def test_a_run_stopped_mid_epoch_by_its_time_limit_resumes_exactly(data, reference, tmp_path):
     # The checkpoint of such a stop is written by the epoch-end callback; Lightning then hands the
     # sampler the next epoch's number, which used to reshuffle the rest of the run.
     cfg = load_config(None, tiny_overrides(data, tmp_path / "b", **{**EXTRA, "trainer.checkpoint_every_n_steps": 0}))
-    stopped = train(cfg, printer=lambda s: None, extra_callbacks=[_StopAfter(2)])
+    stopped = train(cfg, printer=lambda s: None, extra_callbacks=[StopAfter(2)])
     assert stopped.global_step == 2
     assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == [
         "epoch=00-step=000002.ckpt",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import lightning as L
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -88,3 +89,14 @@ def test_tiny_dataset_frames_shift_by_known_amount(tmp_path):
     # the next frame is the target moved 2 px left: its columns 0.. equal the target's columns 2..
     assert torch.allclose(s.frames[2][..., :-2], s.frames[0][..., 2:], atol=1 / 255 + 1e-6)
     assert s.depth is not None and torch.allclose(s.depth, torch.full_like(s.depth, 10.0))
+
+
+class StopAfter(L.Callback):
+    """Stops the loop after ``step`` as ``max_time`` does: mid-epoch, then Lightning's epoch-end hooks run."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step == self.step:
+            trainer.should_stop = True
