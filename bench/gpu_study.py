@@ -171,11 +171,17 @@ def run_jobs(jobs: list[Job], parallel: int, logs: Path, threads: int) -> None:
         time.sleep(0.2)
 
 
+def densities(plan: Plan) -> list[float]:
+    """Every traffic density a job of the plan trains on: rendered before any job starts, so that no two
+    jobs generate the same benchmark."""
+    return sorted({*plan.traffic, plan.scratch_traffic})
+
+
 def render(plan: Plan, out: Path, workers: int) -> float:
     from dipe.synth import SynthConfig, generate
 
     start = time.perf_counter()
-    for x in plan.traffic:
+    for x in densities(plan):
         folder = out / "data" / f"traffic{_t(x)}"
         if not (folder / "dataset.json").is_file():
             generate(folder, SynthConfig.preset(plan.preset, traffic=x), overwrite=True, progress=False,
@@ -249,7 +255,7 @@ def estimate(plan: Plan, flops: float) -> dict[str, float]:
     from dipe.synth import SynthConfig
 
     steps = plan.steps()
-    frames = len(plan.traffic) * SynthConfig.preset(plan.preset).total_frames
+    frames = len(densities(plan)) * SynthConfig.preset(plan.preset).total_frames
     per_phase_jobs = {"base": len(plan.traffic) + 2 * len(plan.seeds), "warm": len(plan.traffic) * len(plan.seeds)}
     out = {"render": frames * RENDER_CPU_S_PER_FRAME / 16}
     for phase, n in steps.items():
@@ -305,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     _print_estimate(plan, step_flops(plan), "before the run")
     cores = os.cpu_count() or 1
     rendered = render(plan, out, workers=max(1, min(cores, 16)))
-    print(f"rendered {len(plan.traffic)} benchmarks in {rendered:.0f} s", flush=True)
+    print(f"rendered {len(densities(plan))} benchmarks in {rendered:.0f} s", flush=True)
     jobs = jobs_of(plan, out, args.device)
     run_jobs(jobs, plan.jobs, out / "logs", threads=max(1, cores // plan.jobs))
     warm_points, scratch_points = collect(plan, out)

@@ -18,12 +18,26 @@ def prepare_data(
     """The benchmark at ``data_dir``: reused when complete, else generated; returns (path, generated).
 
     A complete dataset with other parameters is reused when the folder was named by the user
-    (``explicit``) and regenerated when it is the command's own default folder.
+    (``explicit``) and regenerated when it is the command's own default folder. Processes that ask for
+    the same folder at once (several ``dipe ablate`` runs of a study) take turns under a lock file beside
+    it: the first generates, the others then find the dataset complete and reuse it.
     """
+    from filelock import FileLock
+
+    data_dir = Path(data_dir)
+    if data_dir.exists() and not data_dir.is_dir():
+        raise NotADirectoryError(f"data folder {data_dir} exists and is not a folder")
+    data_dir.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(data_dir.parent / f".{data_dir.name}.lock")):
+        return _prepare_data_locked(data_dir, synth_config, explicit, progress, printer)
+
+
+def _prepare_data_locked(
+    data_dir: Path, synth_config: Any, explicit: bool, progress: bool, printer: Printer
+) -> tuple[Path, bool]:
     from dipe.synth import SynthConfig, generate
 
     config = synth_config or SynthConfig.preset("demo")
-    data_dir = Path(data_dir)
     meta = data_dir / "dataset.json"
     if meta.is_file():
         try:
@@ -41,8 +55,6 @@ def prepare_data(
             f"data: generating the synthetic benchmark ({config.total_frames} frames at "
             f"{config.width}x{config.height}) in {data_dir}"
         )
-    if data_dir.exists() and not data_dir.is_dir():
-        raise NotADirectoryError(f"data folder {data_dir} exists and is not a folder")
     generate(data_dir, config, overwrite=data_dir.is_dir() and any(data_dir.iterdir()), progress=progress, workers=0)
     return data_dir, True
 
