@@ -27,6 +27,15 @@ def register(subparsers) -> None:
     p.add_argument(
         "--onnx", help="run the depth network from this `dipe export` ONNX file (onnxruntime, CPU)"
     )
+    p.add_argument(
+        "--backend",
+        choices=("auto", "pytorch", "onnx"),
+        default="auto",
+        help="runtime of the depth network with --checkpoint: auto (default) runs ONNX Runtime on the CPU when "
+        "onnxruntime is installed and there are enough frames to repay the 2-3 s export (about 1.5x faster), "
+        "after checking its depth against PyTorch's on the first frame (relative difference <= 1e-4); "
+        "otherwise PyTorch",
+    )
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--batch-size", type=int, default=8, help="frames per network call (default 8)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1 ... (default auto)")
@@ -94,9 +103,15 @@ def run(args: argparse.Namespace) -> int:
 
         model = OnnxDepthEstimator(args.onnx)
     else:
+        from dipe.apps.predict import choose_backend, first_frame, total_frames
         from dipe.inference import DepthEstimator
 
-        model = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
+        estimator = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
+        choice = choose_backend(
+            estimator, args.backend, frames=total_frames(items), sample=first_frame(items), warn=print
+        )
+        model = choice.model
+        print(f"depth network: {choice.name} ({choice.reason})")
     pose_model = None
     if args.trajectory:
         from dipe.inference import PoseEstimator

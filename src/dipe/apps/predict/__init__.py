@@ -10,15 +10,26 @@ An input that cannot be read is reported by name and skipped; the report says wh
 in-memory API (images -> depth) is the library's: :mod:`dipe.inference`.
 """
 
+from dipe.apps.predict.backend import BACKENDS, BackendChoice, choose_backend
 from dipe.apps.predict.camera import K_norm_from_calib, K_norm_from_intrinsics, default_K_norm
-from dipe.apps.predict.inputs import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, InputItem, collect_inputs, frame_size
+from dipe.apps.predict.inputs import (
+    IMAGE_EXTENSIONS,
+    VIDEO_EXTENSIONS,
+    InputItem,
+    collect_inputs,
+    first_frame,
+    frame_size,
+    total_frames,
+)
 from dipe.apps.predict.pointcloud import depth_to_points, read_ply, write_ply
 from dipe.apps.predict.report import FailedInput, FrameResult, PredictReport, VideoResult
 from dipe.apps.predict.runner import predict_inputs
 
 __all__ = [
+    "BACKENDS",
     "IMAGE_EXTENSIONS",
     "VIDEO_EXTENSIONS",
+    "BackendChoice",
     "FailedInput",
     "FrameResult",
     "InputItem",
@@ -26,11 +37,14 @@ __all__ = [
     "K_norm_from_intrinsics",
     "PredictReport",
     "VideoResult",
+    "choose_backend",
     "collect_inputs",
     "default_K_norm",
     "depth_to_points",
+    "first_frame",
     "frame_size",
     "predict_inputs",
     "read_ply",
+    "total_frames",
     "write_ply",
 ]

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
+from torch import Tensor
 
 from dipe.data.video import VIDEO_EXTENSIONS, VideoInfo
 
@@ -22,10 +24,12 @@ __all__ = [
     "InputItem",
     "VideoInfo",
     "collect_inputs",
+    "first_frame",
     "frame_count",
     "frame_size",
     "open_video",
     "read_image",
+    "total_frames",
 ]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
@@ -168,3 +172,29 @@ def frame_count(item: InputItem) -> int:
             return int(container.streams.video[0].frames or 0)
     except Exception:  # noqa: BLE001 - the real read reports the error
         return 0
+
+
+def total_frames(items: Sequence[InputItem]) -> int:
+    """Frames in all inputs: one per image, the announced count per video (0 when unknown)."""
+    return sum(1 if item.kind == "image" else frame_count(item) for item in items)
+
+
+def first_frame(items: Sequence[InputItem]) -> list[Tensor]:
+    """The first readable input's first frame as ``[3, H, W]`` in [0, 1] (a check sample for the runtime
+    ``dipe predict`` chooses), or nothing when no input reads: the run then reports each one."""
+    for item in items:
+        try:
+            if item.kind == "image":
+                rgb = read_image(item.path)
+            else:
+                _, frames = open_video(item.path)
+                rgb = next(iter(frames), None)
+                close = getattr(frames, "close", None)
+                if close is not None:
+                    close()
+                if rgb is None:
+                    continue
+        except InputError:
+            continue
+        return [torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0]
+    return []
