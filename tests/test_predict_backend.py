@@ -19,11 +19,12 @@ pytest.importorskip("onnxruntime", reason="the ONNX backend needs onnxruntime: p
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
-    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.ckpt")
+    return make_checkpoint(tmp_path_factory.mktemp("backend") / "tiny.ckpt", seed=1)
 
 
 @pytest.fixture(scope="module")
 def estimator(checkpoint):
+    """The checkpoint's network on the CPU: ``auto`` considers ONNX Runtime only there."""
     from dipe.inference import DepthEstimator
 
     return DepthEstimator.from_checkpoint(checkpoint, device="cpu")
