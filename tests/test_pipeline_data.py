@@ -46,3 +46,21 @@ def test_a_file_where_the_folder_should_be_is_refused_before_any_lock(tmp_path):
     with pytest.raises(NotADirectoryError, match="data"):
         prepare_data(target, SynthConfig.preset("tiny"), True, False, lambda _: None)
     assert not (tmp_path / ".data.lock").exists()
+
+
+def test_a_complete_benchmark_is_reused_without_taking_the_lock(tmp_path, monkeypatch):
+    # A shared, read-only dataset folder has no room for a lock file: reuse must not need one.
+    from dipe.synth import generate
+
+    generate(tmp_path / "bench", SynthConfig.preset("tiny"), progress=False, workers=1)
+
+    def no_lock(*args, **kwargs):
+        raise PermissionError("read-only folder")
+
+    monkeypatch.setattr("filelock.FileLock", no_lock)
+    said: list[str] = []
+    root, generated = prepare_data(tmp_path / "bench", SynthConfig.preset("tiny"), True, False, said.append)
+    assert (root, generated) == (tmp_path / "bench", False)
+    assert said == [f"data: reusing the synthetic benchmark in {tmp_path / 'bench'}"]
+    with pytest.raises(PermissionError):  # a missing one is generated under the lock
+        prepare_data(tmp_path / "other", SynthConfig.preset("tiny"), True, False, said.append)

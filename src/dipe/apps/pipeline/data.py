@@ -20,33 +20,44 @@ def prepare_data(
     A complete dataset with other parameters is reused when the folder was named by the user
     (``explicit``) and regenerated when it is the command's own default folder. Processes that ask for
     the same folder at once (several ``dipe ablate`` runs of a study) take turns under a lock file beside
-    it: the first generates, the others then find the dataset complete and reuse it.
+    it: the first generates, the others then find the dataset complete and reuse it. A complete dataset
+    is reused without the lock, so a read-only folder works.
     """
     from filelock import FileLock
 
+    from dipe.synth import SynthConfig
+
+    config = synth_config or SynthConfig.preset("demo")
     data_dir = Path(data_dir)
     if data_dir.exists() and not data_dir.is_dir():
         raise NotADirectoryError(f"data folder {data_dir} exists and is not a folder")
+    if _reusable(data_dir, config, explicit):
+        printer(f"data: reusing the synthetic benchmark in {data_dir}")
+        return data_dir, False
     data_dir.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(data_dir.parent / f".{data_dir.name}.lock")):
-        return _prepare_data_locked(data_dir, synth_config, explicit, progress, printer)
-
-
-def _prepare_data_locked(
-    data_dir: Path, synth_config: Any, explicit: bool, progress: bool, printer: Printer
-) -> tuple[Path, bool]:
-    from dipe.synth import SynthConfig, generate
-
-    config = synth_config or SynthConfig.preset("demo")
-    meta = data_dir / "dataset.json"
-    if meta.is_file():
-        try:
-            params = json.loads(meta.read_text()).get("parameters", {})
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{meta}: not a readable dataset description: {exc}") from None
-        if explicit or _same_parameters(params, config):
+        if _reusable(data_dir, config, explicit):  # another process generated it while this one waited
             printer(f"data: reusing the synthetic benchmark in {data_dir}")
             return data_dir, False
+        return _generate(data_dir, config, progress, printer), True
+
+
+def _reusable(data_dir: Path, config: Any, explicit: bool) -> bool:
+    """A complete dataset (its ``dataset.json`` is written last) that this command may use."""
+    meta = data_dir / "dataset.json"
+    if not meta.is_file():
+        return False
+    try:
+        params = json.loads(meta.read_text()).get("parameters", {})
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{meta}: not a readable dataset description: {exc}") from None
+    return explicit or _same_parameters(params, config)
+
+
+def _generate(data_dir: Path, config: Any, progress: bool, printer: Printer) -> Path:
+    from dipe.synth import generate
+
+    if (data_dir / "dataset.json").is_file():
         printer(f"data: {data_dir} holds a benchmark with other parameters; regenerating it")
     elif data_dir.is_dir() and any(data_dir.iterdir()):
         printer(f"data: {data_dir} holds an unfinished generation; starting it again")
@@ -56,7 +67,7 @@ def _prepare_data_locked(
             f"{config.width}x{config.height}) in {data_dir}"
         )
     generate(data_dir, config, overwrite=data_dir.is_dir() and any(data_dir.iterdir()), progress=progress, workers=0)
-    return data_dir, True
+    return data_dir
 
 
 def _same_parameters(params: dict, config: Any) -> bool:
