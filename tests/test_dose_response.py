@@ -103,6 +103,15 @@ def test_dose_response_table_and_figure(tmp_path):
     assert path.stat().st_size > 5000
 
 
+def test_means_are_over_the_paired_seeds_only():
+    # A study read while it runs: seed 1's baseline is done, its outlier run is not yet.
+    runs = [_run("baseline", 0, 0.30, 0.4), _run("baseline", 1, 0.40, 0.4), _run("outlier", 0, 0.29, 0.4)]
+    (point,) = [p for p in dose_response({1.0: runs}) if p.pixel_class == "all"]
+    assert point.interval.seeds == (0,)
+    assert (point.baseline_mean, point.arm_mean) == pytest.approx((0.30, 0.29))
+    assert point.arm_mean - point.baseline_mean == pytest.approx(point.interval.mean)
+
+
 def test_a_class_without_pixels_is_left_out():
     runs = [_run("baseline", s, 0.13, 0.4, 0.0) for s in range(2)] + [
         _run("outlier", s, 0.12, 0.3, 0.0) for s in range(2)

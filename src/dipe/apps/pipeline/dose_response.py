@@ -180,17 +180,19 @@ def dose_response(studies: Mapping[float, Sequence[VariantResult]], baseline: st
                 continue
             for cls in CLASSES:
                 a, b = _per_seed(runs, cls), _per_seed(base, cls)
-                if not a or not b:
+                interval = paired_interval(a, b)
+                if not interval.seeds:
                     continue
+                # both means over the paired seeds only, so that their difference is the mean difference
                 points.append(
                     DosePoint(
                         float(traffic),
                         share,
                         arm,
                         cls,
-                        float(np.mean(list(b.values()))),
-                        float(np.mean(list(a.values()))),
-                        paired_interval(a, b),
+                        float(np.mean([b[k] for k in interval.seeds])),
+                        float(np.mean([a[k] for k in interval.seeds])),
+                        interval,
                     )
                 )
     return points
