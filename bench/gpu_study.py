@@ -303,8 +303,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.device == "cuda":
         capability = ".".join(map(str, torch.cuda.get_device_capability(0)))
         name = f"{torch.cuda.get_device_name(0)}, compute capability {capability}"
-    else:
+    elif args.dry:
         name = f"CPU dry run ({os.cpu_count()} cores), tiny sizes: the numbers mean nothing"
+    else:
+        from dipe.system import describe_machine
+
+        name = describe_machine()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -324,7 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     phases = {
         p: max((j.wall_s for j in jobs if j.name.startswith(p)), default=0.0) for p in ("base", "warm", "scratch")
     }
-    print(f"\ndipe GPU study: {name}; torch {torch.__version__}; {wall:.0f} s in all (render {rendered:.0f} s; "
+    kind = "GPU" if args.device == "cuda" else "CPU"
+    print(f"\ndipe {kind} study: {name}; torch {torch.__version__}; {wall:.0f} s in all (render {rendered:.0f} s; "
           f"longest job per phase: " + ", ".join(f"{k} {v:.0f} s" for k, v in phases.items()) + ")\n")  # fmt: skip
     print(f"plan: traffic {', '.join(map(_t, plan.traffic))}; seeds {', '.join(map(str, plan.seeds))}; batch "
           f"{plan.batch}; warm start {plan.base_steps} steps, then {plan.warm_steps} steps per arm; from scratch "
