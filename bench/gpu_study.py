@@ -284,11 +284,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/gpu_study"))
     parser.add_argument("--jobs", type=int, default=0, help="concurrent ablate processes (default: the plan's)")
     parser.add_argument("--estimate", action="store_true", help="only measure FLOPs per step and print the estimate")
+    parser.add_argument("--seeds", help="comma list of seeds instead of the plan's (e.g. more seeds for a study)")
+    parser.add_argument("--report", action="store_true",
+                        help="train nothing: the table and figure of the results already in --out")  # fmt: skip
     args = parser.parse_args(argv)
     plan = PLANS[args.plan or ("dry" if args.dry else "gpu")]
     args.dry = args.dry or plan is DRY_PLAN
     if args.jobs:
         plan = Plan(**{**plan.__dict__, "jobs": args.jobs})
+    if args.seeds:
+        plan = Plan(**{**plan.__dict__, "seeds": tuple(int(k) for k in args.seeds.split(","))})
+    if args.report:
+        warm_points, scratch_points = collect(plan, args.out)
+        print(study_table(warm_points, scratch_points))
+        if warm_points:
+            from dipe.apps.pipeline.dose_response import dose_response_figure
+
+            title = f"dipe gpu_study: {args.out}"
+            print(f"\nfigure: {dose_response_figure(warm_points, args.out / 'dose_response.png', title=title)}")
+        return 0
     if args.estimate:
         _print_estimate(plan, step_flops(plan), "GPU plan" if not args.dry else "dry plan")
         return 0

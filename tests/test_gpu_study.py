@@ -64,3 +64,14 @@ def test_gpu_study_dry_run_prints_the_table_and_the_figure(tmp_path):
     assert all(len(r[7].split(" / ")) == 2 for r in rows)  # two seeds paired in every row
     assert (out / "dose_response.png").stat().st_size > 5000
     assert "figure:" in proc.stdout and "estimate (before the run)" in proc.stdout
+    # --report: the same table from the results on disk, nothing trained; --seeds 0 keeps only seed 0's pairs
+    (out / "dose_response.png").unlink()
+    report = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "gpu_study.py"), "--dry", "--report", "--seeds", "0", "--out", str(out)],
+        capture_output=True, text=True, env=env, timeout=600,
+    )  # fmt: skip
+    assert report.returncode == 0, report.stdout[-3000:] + report.stderr[-3000:]
+    again = [[c.strip() for c in s.strip("|").split("|")] for s in report.stdout.splitlines() if s.startswith("| ")][2:]
+    assert [r[:5] for r in again] == [r[:5] for r in rows]
+    assert all(r[7] == row[7].split(" / ")[0] for r, row in zip(again, rows, strict=True))
+    assert (out / "dose_response.png").stat().st_size > 5000 and not (out / "logs" / "report.log").exists()
