@@ -107,3 +107,31 @@ def test_frame_count_and_first_frame_of_images(tmp_path):
     assert total_frames(items) == 2
     (sample,) = first_frame(items)
     assert sample.shape == (3, 30, 40) and float(sample.max()) == 0.0
+
+
+def test_a_video_through_onnx_gives_every_frame_and_the_pytorch_depth(tmp_path, checkpoint, capsys):
+    # Videos are where auto picks ONNX Runtime; the runner must work with it as with PyTorch.
+    av = pytest.importorskip("av", reason="video tests need PyAV: pip install 'dipe[video]'")
+    video = tmp_path / "drive.mp4"
+    with av.open(str(video), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 96, 54, "yuv420p"
+        rng = np.random.default_rng(2)
+        for _ in range(5):
+            frame = av.VideoFrame.from_ndarray(rng.integers(0, 256, (54, 96, 3), dtype=np.uint8), format="rgb24")
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    items = collect_inputs([str(video)])
+    assert total_frames(items) == 5 and first_frame(items)[0].shape == (3, 54, 96)
+    depth = {}
+    for name in ("pytorch", "onnx"):
+        out = tmp_path / name
+        args = ["predict", str(video), "--checkpoint", str(checkpoint), "--out", str(out), "--no-progress",
+                "--no-video", "--backend", name]  # fmt: skip
+        assert main(args) == 0, capsys.readouterr().err
+        depth[name] = [np.load(p) for p in sorted(out.glob("drive_*_depth.npy"))]
+    assert len(depth["onnx"]) == len(depth["pytorch"]) == 5
+    for a, b in zip(depth["onnx"], depth["pytorch"], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4)
