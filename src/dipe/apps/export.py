@@ -110,7 +110,7 @@ def _parts(
     return depth, pose_source if pose else None
 
 
-def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
+def relative_error(a: np.ndarray, b: np.ndarray) -> float:
     """max |a - b| / max |b|: one number for a whole output, meaningful for entries near zero too."""
     return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
 
@@ -159,7 +159,7 @@ def _export_one(
                     y = loaded(x)
                     got.append([t.numpy() for t in (y if isinstance(y, tuple) else (y,))])
         error = max(
-            _relative_error(g, e)
+            relative_error(g, e)
             for gs, es in zip(got, expected, strict=True)
             for g, e in zip(gs, es, strict=True)
         )

@@ -19,14 +19,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dipe.apps.export import CHECK_RTOL, OnnxDepthEstimator, export_depth, relative_error
 from dipe.inference import DepthModel, infer_disparities
 
 __all__ = ["BACKENDS", "EXPORT_PIXEL_FRAMES", "RTOL", "BackendChoice", "choose_backend"]
 
 BACKENDS = ("auto", "pytorch", "onnx")
-# The tolerance: max |depth_onnx - depth_pytorch| / max |depth_pytorch| over a batch. The export measures
-# about 2e-7 (float32 rounding); dipe export checks random inputs against the same bound.
-RTOL = 1e-4
+# The tolerance: max |depth_onnx - depth_pytorch| / max |depth_pytorch| over a batch, the bound dipe export
+# checks random inputs against (it measures about 2e-7, float32 rounding).
+RTOL = CHECK_RTOL
 # ONNX Runtime saves about 0.5 us per network pixel and frame on 2 cores (AMD EPYC AVX2, 2026-12-17:
 # 19.5 -> 14.4 ms a frame at 160x64, 248 -> 155 ms at 640x192, batch 8) and the export with its check costs
 # about 3 s, so it pays from about 6 million pixel-frames (50 frames at 640x192, 600 at 160x64).
@@ -46,14 +47,8 @@ def _onnx_available() -> bool:
     return importlib.util.find_spec("onnxruntime") is not None
 
 
-def _relative_difference(a: Tensor, b: Tensor) -> float:
-    return float((a - b).abs().max() / b.abs().max().clamp_min(1e-12))
-
-
 def _export_onnx(estimator) -> DepthModel:
     """The estimator's depth network as an ONNX Runtime model (the file is read into the session, then removed)."""
-    from dipe.apps.export import OnnxDepthEstimator, export_depth
-
     with tempfile.TemporaryDirectory(prefix="dipe-predict-") as folder:
         result = export_depth(estimator, "onnx", Path(folder) / "depth.onnx")
         return OnnxDepthEstimator(result.depth)
@@ -105,7 +100,7 @@ def choose_backend(
             reference = infer_disparities(estimator, list(sample), batch_size=len(sample))
             exported = infer_disparities(onnx, list(sample), batch_size=len(sample))
         difference = max(
-            _relative_difference(1.0 / e, 1.0 / r) for r, e in zip(reference, exported, strict=True)
+            relative_error((1.0 / e).numpy(), (1.0 / r).numpy()) for r, e in zip(reference, exported, strict=True)
         )
     if not np.isfinite(difference) or difference > RTOL:
         message = (
