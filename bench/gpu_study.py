@@ -222,6 +222,15 @@ def study_table(warm_points, scratch_points) -> str:
     return table_markdown(Table(["study", *a.header], rows, caption=a.caption))
 
 
+def study_figure(warm_points, out: Path, title: str) -> Path | None:
+    """The dose-response figure of the warm study in ``out`` (none without warm-started results)."""
+    if not warm_points:
+        return None
+    from dipe.apps.pipeline.dose_response import dose_response_figure
+
+    return dose_response_figure(warm_points, out / "dose_response.png", title=title)
+
+
 def step_flops(plan: Plan) -> float:
     """FLOPs of one training step (forward, objective, backward) at the plan's batch and training size,
     counted by ``torch.utils.flop_counter.FlopCounterMode`` on the CPU (convolutions and matmuls; the
@@ -297,11 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         warm_points, scratch_points = collect(plan, args.out)
         print(study_table(warm_points, scratch_points))
-        if warm_points:
-            from dipe.apps.pipeline.dose_response import dose_response_figure
-
-            title = f"dipe gpu_study: {args.out}"
-            print(f"\nfigure: {dose_response_figure(warm_points, args.out / 'dose_response.png', title=title)}")
+        figure = study_figure(warm_points, args.out, f"dipe gpu_study: {args.out}")
+        if figure is not None:
+            print(f"\nfigure: {figure}")
         return 0
     if args.estimate:
         _print_estimate(plan, step_flops(plan), "GPU plan" if not args.dry else "dry plan")
@@ -333,11 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = jobs_of(plan, out, args.device)
     run_jobs(jobs, plan.jobs, out / "logs", threads=max(1, cores // plan.jobs))
     warm_points, scratch_points = collect(plan, out)
-    figure = None
-    if warm_points:
-        from dipe.apps.pipeline.dose_response import dose_response_figure
-
-        figure = dose_response_figure(warm_points, out / "dose_response.png", title=f"dipe gpu_study: {name}")
+    figure = study_figure(warm_points, out, f"dipe gpu_study: {name}")
     wall = time.perf_counter() - start
     phases = {
         p: max((j.wall_s for j in jobs if j.name.startswith(p)), default=0.0) for p in ("base", "warm", "scratch")
