@@ -103,7 +103,9 @@ def _t(x: float) -> str:
 
 
 def jobs_of(plan: Plan, out: Path, device: str) -> list[Job]:
-    """The study as ``dipe ablate`` commands, with what each must wait for."""
+    """The study as ``dipe ablate`` commands, with what each must wait for. Only the base runs keep their
+    checkpoints (the warm starts' ``--init``); every arm drops its own once its result is stored, which
+    at ~230 MB per run would otherwise fill a third of the GPU machine's disk (75 runs)."""
     common = ["--preset", plan.preset, "--device", device, "--minutes", "60", "--no-progress",
               "--eval-max-images", str(plan.eval_max_images), "--data.batch_size", str(plan.batch)]  # fmt: skip
     if plan.batch <= 2:  # the dry plan: tiny data, no loader processes
@@ -122,12 +124,12 @@ def jobs_of(plan: Plan, out: Path, device: str) -> list[Job]:
                     f"warm t{_t(x)} s{k}",
                     ["ablate", *common, "--variants", ",".join(plan.warm_arms), "--steps", str(plan.warm_steps),
                      "--seeds", str(k), "--init", str(ckpt), "--data", str(data), "--trainer.auto_mask_warmup_steps",
-                     "0", "--out", str(out / "warm" / f"traffic{_t(x)}" / f"seed{k}")],
+                     "0", "--drop-checkpoints", "--out", str(out / "warm" / f"traffic{_t(x)}" / f"seed{k}")],
                     after=(f"base t{_t(x)}",),
                 )
             )  # fmt: skip
     data = out / "data" / f"traffic{_t(plan.scratch_traffic)}"
-    scratch = ["--steps", str(plan.scratch_steps), "--data", str(data),
+    scratch = ["--steps", str(plan.scratch_steps), "--data", str(data), "--drop-checkpoints",
                "--trainer.auto_mask_warmup_steps", str(plan.auto_mask_warmup_steps)]  # fmt: skip
     for k in plan.seeds:
         jobs.append(

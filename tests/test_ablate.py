@@ -626,3 +626,32 @@ def test_a_test_split_without_motion_labels_is_named(ablation, tmp_path):
     assert missing_labels(data) is None
     shutil.rmtree(data / "test" / "000" / "motion")
     assert missing_labels(data) == "test sequence 000 has no motion labels"
+
+
+def test_drop_checkpoints_keeps_the_results_and_a_rerun_reuses_them(ablation, tmp_path):
+    """--drop-checkpoints: each run's checkpoints go once its result (metrics, mask diagnostics) is stored,
+    a marker says so, and the same command again reuses the stored results without training or diagnosing."""
+    import dataclasses
+
+    from dipe.apps.ablate import DROPPED_MARKER, run_ablation
+
+    options = dataclasses.replace(
+        ablation.options, out=tmp_path / "dropped", data=ablation.out / "data", variants=["baseline"],
+        drop_checkpoints=True,
+    )  # fmt: skip
+    first = run_ablation(options, printer=lambda line: None)
+    run = tmp_path / "dropped" / "baseline" / "seed0"
+    assert not list(run.rglob("*.ckpt")) and (run / "train" / DROPPED_MARKER).is_file()
+    stored = json.loads((run / "result.json").read_text())
+    assert stored["global_step"] == 2 and stored["mask_diagnostics"]["points"]
+    lines: list[str] = []
+    again = run_ablation(options, printer=lines.append)
+    assert [r.status for r in again.results] == ["reused"]
+    assert again.results[0].depth == first.results[0].depth
+    assert not any("mask diagnostics at step" in line or "train:" in line for line in lines)
+    # diagnostics of other settings cannot be recomputed without checkpoints: said, and the stored ones kept
+    stored["mask_diagnostics"]["settings"] = {"max_targets": -1}
+    (run / "result.json").write_text(json.dumps(stored))
+    lines.clear()
+    run_ablation(options, printer=lines.append)
+    assert any("not recomputed, the checkpoints" in line for line in lines)

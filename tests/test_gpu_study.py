@@ -31,6 +31,8 @@ def test_plans_count_their_steps_and_the_estimate_follows_the_flops():
     )
     assert warm.argv[warm.argv.index("--variants") + 1] == "baseline,outlier,dipe"
     assert warm.argv[warm.argv.index("--trainer.auto_mask_warmup_steps") + 1] == "0"
+    base = next(j for j in jobs if j.name == "base t8")  # its checkpoint is the warm starts' --init: kept
+    assert "--drop-checkpoints" in warm.argv and "--drop-checkpoints" not in base.argv
     late = next(j for j in jobs if j.name == "scratch+warmup s0")
     assert late.argv[late.argv.index("--trainer.outlier_warmup_steps") + 1] == "400"
     # compute-bound at 10x the FLOPs, latency-bound at the measured size: both terms matter
@@ -64,6 +66,8 @@ def test_gpu_study_dry_run_prints_the_table_and_the_figure(tmp_path):
     assert all(len(r[7].split(" / ")) == 2 for r in rows)  # two seeds paired in every row
     assert (out / "dose_response.png").stat().st_size > 5000
     assert "figure:" in proc.stdout and "estimate (before the run)" in proc.stdout
+    assert list((out / "base").rglob("last.ckpt")) and not list((out / "warm").rglob("*.ckpt"))
+    assert not list((out / "scratch").rglob("*.ckpt")) and not list((out / "scratch_warmup").rglob("*.ckpt"))
     # --report: the same table from the results on disk, nothing trained; --seeds 0 keeps only seed 0's pairs
     (out / "dose_response.png").unlink()
     report = subprocess.run(

@@ -14,6 +14,7 @@ a run made with other settings.
 from __future__ import annotations
 
 import gc
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -87,6 +88,9 @@ class AblationOptions:
     overrides: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
     traffic: list[float] | None = None  # several densities: one ablation each, and the dose-response report
+    # Delete each run's checkpoints once its result (metrics and mask diagnostics) is stored: a study of
+    # many runs keeps ~230 MB per run otherwise. The result stays and a rerun reuses it.
+    drop_checkpoints: bool = False
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -95,6 +99,9 @@ class AblationOptions:
         self.data = None if self.data is None else Path(self.data)
         if self.max_steps > 0:
             self.steps = self.max_steps
+
+
+DROPPED_MARKER = "checkpoints_dropped.txt"  # in a run's train/ folder: its checkpoints were deleted on purpose
 
 
 @dataclass
@@ -191,7 +198,10 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
             result.settings = study_settings(config, data_root)
         # Stored with the run: computed once (again only for a record of other diagnostics settings).
         diag_settings = {"max_targets": MAX_TARGETS, "correct_within": CORRECT_WITHIN}
-        if missing is None and result.mask_diagnostics.get("settings") != diag_settings:
+        dropped = run_root / "train" / DROPPED_MARKER
+        if missing is None and result.mask_diagnostics.get("settings") != diag_settings and dropped.is_file():
+            printer(f"    mask diagnostics: not recomputed, the checkpoints of {run_root} were dropped")
+        elif missing is None and result.mask_diagnostics.get("settings") != diag_settings:
             points = training_points(run_root / "train", result.global_step, options.init)
             over = diagnostics_over_training(points, config, data_root, device, printer=printer)
             result.mask_diagnostics = {
@@ -206,6 +216,9 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
             if previous is not None:
                 stored["status"] = previous.get("status", stored["status"])
             write_json(run_root / "result.json", stored)
+        if options.drop_checkpoints and (run_root / "train" / "checkpoints").is_dir():
+            shutil.rmtree(run_root / "train" / "checkpoints")
+            dropped.write_text("dipe ablate --drop-checkpoints removed the checkpoints after storing result.json\n")
         results.append(result)
         flag = (
             f" (stopped by the time cap at step {result.global_step} of {options.steps}: under-trained)"

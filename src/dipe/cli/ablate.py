@@ -66,6 +66,13 @@ def register(subparsers) -> None:
         "density in OUT/traffic<X>/ and a dose-response report (the effect per motion class against the "
         "measured mover share); --init may contain {traffic}. One value = --synth.traffic",
     )
+    p.add_argument(
+        "--drop-checkpoints",
+        action="store_true",
+        help="delete each run's checkpoints once its metrics and mask diagnostics are stored (about 230 MB per "
+        "run at the demo's size); a rerun still reuses the results, but a finished run can no longer be "
+        "resumed, predicted with or used as --init",
+    )
     p.add_argument("--max-steps", type=int, default=-1, help=argparse.SUPPRESS)  # the older spelling of --steps
     add_run_options(p, seed=False)
     p.set_defaults(func=_run)
@@ -113,6 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides=overrides,
         synth=synth,
         traffic=traffic,
+        drop_checkpoints=args.drop_checkpoints,
     )
     argv = sys.argv[2:] if sys.argv[1:2] == ["ablate"] else []
     command = ("dipe ablate " + " ".join(shlex.quote(a) for a in argv)).strip()
