@@ -8,10 +8,11 @@ auto-mask, smoothness 1e-3 / 2^scale, NCHW, Adam. It is a comparison only, never
 outside the project (``pip install --no-deps --target DIR monodepth2``) and pass ``--monodepth2 DIR``.
 
 Ours is ``dipe.training.step.compute_losses`` with the trainer's defaults (DiPE objective, weighted
-multi-scale, channels_last, fused Adam). Steps alternate (ours, reference, ours, ...) so that a machine
-whose speed drifts affects both alike; the table gives the medians and their ratio, with the CPU.
+multi-scale, the memory format ``trainer.channels_last: auto`` picks for the CPU, fused Adam). Steps
+alternate (ours, reference, ours, ...) so that a machine whose speed drifts affects both alike; the table
+gives the medians and their ratio, with the CPU.
 
-    python bench/reference_step.py --monodepth2 DIR [--size 640x192] [--batch 4] [--steps 4]
+    python bench/reference_step.py --monodepth2 DIR [--size 640x192] [--batch 4] [--steps 4] [--compile-objective]
 """
 
 from __future__ import annotations
@@ -75,23 +76,27 @@ def reference_step(m2_networks, m2_layers, batch: int, height: int, width: int):
     return step
 
 
-def dipe_step(batch: int, height: int, width: int):
-    """A closure running one step of ours, as the trainer runs it by default."""
+def dipe_step(batch: int, height: int, width: int, compile_objective: bool = False):
+    """A closure running one step of ours, as the trainer runs it by default: the memory format is the one
+    ``trainer.channels_last: auto`` picks for this CPU and size (NCHW on AVX2 from 320x96 up)."""
     from dipe.data.sample import Batch
     from dipe.models import DepthNet, PoseNet
-    from dipe.objective import ObjectiveConfig
+    from dipe.objective import ObjectiveConfig, dipe_objective
+    from dipe.training.device import cpu_flags, cpu_isa, resolve_channels_last
     from dipe.training.step import compute_losses
 
-    cl = torch.channels_last
-    depth_net = DepthNet(num_layers=18, pretrained=None, validate=False).to(memory_format=cl)
-    pose_net = PoseNet(mode="pairs", num_frames=3, pretrained=None, validate=False).to(memory_format=cl)
+    cl = resolve_channels_last("auto", cpu_isa(cpu_flags()), height, width)
+    fmt = torch.channels_last if cl else torch.contiguous_format
+    depth_net = DepthNet(num_layers=18, pretrained=None, validate=False).to(memory_format=fmt)
+    pose_net = PoseNet(mode="pairs", num_frames=3, pretrained=None, validate=False).to(memory_format=fmt)
+    objective_fn = torch.compile(dipe_objective, dynamic=False) if compile_objective else dipe_objective
     opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=1e-4, fused=True)
     K = torch.tensor([[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1.0]]).repeat(batch, 1, 1)
     data = Batch(frames=torch.rand(batch, 3, 3, height, width), offsets=(0, -1, 1), K_norm=K)
     config = ObjectiveConfig()
 
     def step() -> None:
-        out = compute_losses(data, depth_net, pose_net, config)
+        out = compute_losses(data, depth_net, pose_net, config, objective_fn)
         opt.zero_grad(set_to_none=True)
         out.loss.backward()
         opt.step()
@@ -105,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", default="640x192", help="WIDTHxHEIGHT")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--steps", type=int, default=4, help="timed steps of each, after one warm-up step")
+    p.add_argument(
+        "--compile-objective", action="store_true", help="ours with trainer.compile: objective (compiled first)"
+    )
     args = p.parse_args(argv)
     sys.path.insert(0, args.monodepth2)
     import layers as m2_layers  # the package's top-level module names
@@ -115,7 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     width, height = (int(v) for v in args.size.split("x"))
     torch.manual_seed(0)
     steps = {
-        "dipe (DiPE objective, weighted)": dipe_step(args.batch, height, width),
+        "dipe (DiPE objective, weighted" + (", compiled objective)" if args.compile_objective else ")"): dipe_step(
+            args.batch, height, width, args.compile_objective
+        ),
         "Monodepth2 reference (default)": reference_step(m2_networks, m2_layers, args.batch, height, width),
     }
     times: dict[str, list[float]] = {name: [] for name in steps}

@@ -46,7 +46,7 @@ def build_case(args: argparse.Namespace) -> dict:
     width, height = (int(v) for v in args.size.split("x"))
     B = args.batch
     depth_net = DepthNet(num_layers=18, pretrained=None).to(device)
-    pose_net = PoseNet(mode="pairs", num_frames=3, num_layers=18, pretrained=None).to(device)
+    pose_net = PoseNet(mode=args.pose_mode, num_frames=3, num_layers=18, pretrained=None).to(device)
     for net in (depth_net, pose_net):
         if hasattr(net, "validate"):
             net.validate = False
@@ -138,6 +138,7 @@ def run_case(args: argparse.Namespace) -> dict:
         "malloc": args.malloc,
         "recompute": args.recompute,
         "adam": args.adam,
+        "pose_mode": args.pose_mode,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -181,6 +182,12 @@ def main() -> int:
         "--malloc",
         default="default",
         help="default, or fixed[:BYTES]: glibc's mmap threshold fixed (dipe.training.allocator)",
+    )
+    p.add_argument(
+        "--pose-mode",
+        default="pairs",
+        choices=["pairs", "all"],
+        help="model.pose_mode: pairs (the paper's depth setting, one pass per source) or all (one pass)",
     )
     p.add_argument("--device", default="cuda" if _cuda() else "cpu")
     p.add_argument("--warmup", type=int, default=2)
@@ -228,7 +235,8 @@ def main() -> int:
                         cmd.append("--no-outlier")
                     if args.channels_last:
                         cmd.append("--channels-last")
-                    cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam] + (
+                    cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam]
+                    cmd += ["--pose-mode", args.pose_mode] + (
                         ["--recompute"] if args.recompute else []
                     )
                     out = subprocess.run(cmd, capture_output=True, text=True)
@@ -241,7 +249,7 @@ def main() -> int:
     table = _table(rows)
     header = (
         f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; "
-        f"scratch ResNet-18 depth + pairs pose, frames 0 -1 +1, "
+        f"scratch ResNet-18 depth + {args.pose_mode} pose, frames 0 -1 +1, "
         f"median of {args.steps} steps after {args.warmup} warm-up.\n\n"
     )
     print("\n" + header + table)
@@ -273,6 +281,7 @@ def _format_row(r: dict) -> str:
         + (" cl" if r["channels_last"] else "")
         + (f" compile:{r['compile']}" if r.get("compile", "off") != "off" else "")
         + (" adam:loop" if r.get("adam") == "loop" else "")
+        + (" pose:all" if r.get("pose_mode") == "all" else "")
         + (" recompute" if r.get("recompute") else ""),
         r["mode"],
         "on" if r["outlier"] else "off",
