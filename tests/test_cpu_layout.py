@@ -66,3 +66,53 @@ def test_memory_format_takes_true_false_or_auto_only():
     assert load_config(None, {}).trainer.channels_last == "auto"
     with pytest.raises(ValueError, match="trainer.channels_last"):
         load_config(None, {"trainer.channels_last": "nhwc"})
+
+
+def test_loader_workers_auto_follows_the_cores_and_an_integer_is_kept():
+    """auto: no loader process on a 2-core CPU run (measured slower there), the old default elsewhere."""
+    from dipe.training.device import LOADER_WORKERS, resolve_loader_workers
+
+    assert resolve_loader_workers("auto", "cpu", cores=2) == 0
+    assert resolve_loader_workers("auto", "cpu", cores=1) == 0
+    assert resolve_loader_workers("auto", "cpu", cores=8) == LOADER_WORKERS == 4
+    assert resolve_loader_workers("auto", "gpu", cores=2) == 4  # a GPU step leaves the cores to the loader
+    assert resolve_loader_workers(1, "cpu", cores=2) == 1 and resolve_loader_workers(0, "gpu", cores=64) == 0
+    demo = load_config("demo", {})
+    assert demo.data.num_workers == "auto"
+
+
+@pytest.mark.parametrize("value", [-1, "two", "Auto"])
+def test_loader_workers_take_a_count_or_auto_only(value):
+    with pytest.raises(ValueError, match="data.num_workers"):
+        load_config(None, {"data.num_workers": value})
+
+
+@pytest.mark.slow
+def test_the_loader_worker_count_does_not_change_training(tmp_path):
+    """The choice auto makes depends on the machine, so the result must not: three steps with the loading
+    in the training process and with two loader processes end at the same weights, bit for bit, and the
+    summary names the resolved count."""
+    import torch
+    from test_train_fixtures import make_tiny_dataset, tiny_overrides
+
+    from dipe.config import load_config as load
+    from dipe.training.device import resolve_loader_workers
+    from dipe.training.run import train
+
+    root = make_tiny_dataset(tmp_path / "data", {"train": 6, "val": 3})
+    weights = []
+    for workers in ("auto", 2):
+        lines: list[str] = []
+        extra = {"data.num_workers": workers, "trainer.max_steps": 3, "trainer.max_epochs": 10, "trainer.seed": 3}
+        config = load(None, tiny_overrides(root, tmp_path / f"run{workers}", **extra))
+        result = train(config, printer=lines.append)
+        ckpt = torch.load(result.last_checkpoint, map_location="cpu", weights_only=True)
+        weights.append(ckpt["state_dict"])
+        summary = next(line for line in lines if "loader workers" in line)
+        if workers == "auto":
+            expected = resolve_loader_workers("auto", "cpu")  # 0 on a 2-core machine like CI's
+            assert f"; {expected} loader workers (data.num_workers: auto," in summary
+        else:
+            assert "; 2 loader workers" in summary and "auto" not in summary
+    assert weights[0].keys() == weights[1].keys()
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])

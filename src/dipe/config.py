@@ -69,7 +69,10 @@ class DataConfig:
     width: int = 640
     batch_size: int = 16
     val_batch_size: int = 16
-    num_workers: int = 4
+    # Loader processes; "auto" (dipe.training.device.resolve_loader_workers): none for a CPU run with at most
+    # 2 usable cores, where they compete with the compute threads (the demo's step was 4-8% slower with one,
+    # BENCHMARKS.md), else 4. Augmentation is keyed per sample, so the count never changes the result.
+    num_workers: int | str = 4
     pin_memory: bool = True
     augment: bool = True
     jitter_prob: float = 0.5
@@ -551,8 +554,9 @@ def validate_config(config: RunConfig) -> None:
     for key in ("batch_size", "val_batch_size"):
         if getattr(d, key) < 1:
             raise ValueError(f"config key 'data.{key}' must be >= 1, got {getattr(d, key)}")
-    if d.num_workers < 0:
-        raise ValueError(f"config key 'data.num_workers' must be >= 0, got {d.num_workers}")
+    workers = d.num_workers
+    if (isinstance(workers, str) and workers != "auto") or (isinstance(workers, int) and workers < 0):
+        raise ValueError(f"config key 'data.num_workers' must be an integer >= 0 or auto, got {d.num_workers!r}")
     for key in ("jitter_prob", "flip_prob"):
         if not 0.0 <= getattr(d, key) <= 1.0:
             raise ValueError(f"config key 'data.{key}' must be in [0, 1], got {getattr(d, key)}")

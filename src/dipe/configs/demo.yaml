@@ -18,7 +18,9 @@ data:
   offsets: [0, -1, 1]
   batch_size: 8
   val_batch_size: 8
-  num_workers: 1
+  # auto: none on a CPU with at most 2 cores, where a loader process was measured 4-8% slower than
+  # loading between steps (BENCHMARKS.md); the count never changes the result (augmentation is keyed per sample)
+  num_workers: auto
   val_max_samples: 16
 model:
   num_layers: 18

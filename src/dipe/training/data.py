@@ -21,6 +21,7 @@ from dipe.config import RunConfig
 from dipe.data.augment import AugmentedDataset, DrawKey
 from dipe.data.registry import build_dataset
 from dipe.data.sample import Batch, collate
+from dipe.training.device import resolve_loader_workers
 
 __all__ = [
     "DiPEDataModule",
@@ -216,10 +217,16 @@ def write_split(datasets: RunDatasets, run_dir) -> None:
 class DiPEDataModule(L.LightningDataModule):
     """Loaders over prepared datasets: augmentation in the workers, pinned memory on GPUs."""
 
-    def __init__(self, config: RunConfig, datasets: RunDatasets) -> None:
+    def __init__(self, config: RunConfig, datasets: RunDatasets, num_workers: int | None = None) -> None:
+        """``num_workers``: the loader processes the run resolved ``data.num_workers`` to (None: resolved
+        here, for a CUDA run when CUDA is available)."""
         super().__init__()
         self.config = config
         self.datasets = datasets
+        if num_workers is None:
+            accelerator = "cuda" if torch.cuda.is_available() else "cpu"
+            num_workers = resolve_loader_workers(config.data.num_workers, accelerator)
+        self.num_workers = num_workers
 
     def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
         return batch.to(device, non_blocking=True) if isinstance(batch, Batch) else batch
@@ -239,7 +246,7 @@ class DiPEDataModule(L.LightningDataModule):
 
     def _loader_kwargs(self, batch_size: int) -> dict:
         d = self.config.data
-        workers = d.num_workers
+        workers = self.num_workers
         return dict(
             batch_size=batch_size,
             num_workers=workers,

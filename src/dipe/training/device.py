@@ -211,6 +211,20 @@ def resolve_channels_last(setting: bool | str, isa: str, height: int, width: int
     return height * width <= AVX2_CHANNELS_LAST_MAX_PIXELS
 
 
+LOADER_WORKERS = 4  # data.num_workers: auto anywhere but a CPU run on 2 cores or fewer
+
+
+def resolve_loader_workers(setting: int | str, accelerator: str = "cpu", cores: int | None = None) -> int:
+    """``data.num_workers``: an integer is kept; ``auto`` is 0 for a CPU run on at most 2 usable cores and
+    :data:`LOADER_WORKERS` otherwise. On 2 cores a loader process has no core of its own: it takes its
+    time from the two compute threads and adds the hand-over, so the demo's step ran 4-8% slower with one
+    worker than with the loading done between steps (BENCHMARKS.md). More cores were not measured."""
+    if not isinstance(setting, str):
+        return int(setting)
+    cores = usable_cores() if cores is None else int(cores)
+    return 0 if accelerator == "cpu" and cores <= 2 else LOADER_WORKERS
+
+
 def cpu_layout(
     trainer: TrainerConfig,
     flags: set[str] | None = None,

@@ -99,6 +99,7 @@ def train(
         cuda_capability,
         device_settings,
         resolve_channels_last,
+        resolve_loader_workers,
     )
     from dipe.training.module import DiPEModule
     from dipe.training.progress import RunClock, StepProgressBar, TimeCap
@@ -122,6 +123,9 @@ def train(
     channels_last = (
         layout.channels_last if layout is not None else resolve_channels_last(t.channels_last, "", *size, "gpu")
     )
+    from dipe.system import usable_cores
+
+    loader_workers = resolve_loader_workers(config.data.num_workers, accelerator)
     L.seed_everything(t.seed, workers=True, verbose=False)
     module = DiPEModule(config, channels_last=channels_last)
     if config.model.init_from and ckpt_path is None:  # a new run from another run's weights (fresh optimiser)
@@ -239,7 +243,8 @@ def train(
             printer(f"  {data_check.summary_line()} (dipe check {config.data.root} for the table)")
         printer(
             f"  batch: {per_process} per process, {per_process * trainer.world_size} in all; "
-            f"{config.data.num_workers} loader workers"
+            f"{loader_workers} loader workers"
+            + (f" (data.num_workers: auto, {usable_cores()} usable cores)" if config.data.num_workers == "auto" else "")
         )
         source = module.pretrained_source
         if config.model.init_from:
@@ -262,7 +267,7 @@ def train(
         # A mid-epoch resume is exact: EpochSampler skips the batches this epoch already trained on.
         warnings.filterwarnings("ignore", message=".*resuming from a checkpoint that ended before the epoch ended.*")
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
-        trainer.fit(module, datamodule=DiPEDataModule(config, datasets), ckpt_path=ckpt_path)
+        trainer.fit(module, datamodule=DiPEDataModule(config, datasets, loader_workers), ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     p = clock.finish(trainer)
     result = TrainResult(
