@@ -1,0 +1,130 @@
+"""Candidate recipes for ``dipe demo``: test AbsRel after every epoch, against steps and seconds.
+
+Each candidate is the demo's recipe with one thing changed (a dotted override). Every (candidate, seed)
+run is ``dipe demo`` on the same benchmark, keeping one checkpoint per epoch, and each checkpoint is
+scored on the full test split with ``dipe evaluate depth``; the per-epoch checkpoints are deleted after.
+The table gives test AbsRel at every kept step, the final one, and the run's own seconds per step (which
+depend on what else the machine ran: the CPU is printed; idle step times come from bench/train_step.py).
+
+    python bench/demo_recipes.py --data DIR --out runs/recipe [--candidates pairs_b8,all_b8,pairs_b4] [--seeds 0,1]
+    python bench/demo_recipes.py --data DIR --out runs/recipe --report     # the table from what is on disk
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+CANDIDATES: dict[str, list[str]] = {
+    "pairs_b8": [],  # the demo's recipe: batch 8, pose from pairs, 500 steps
+    "all_b8": ["--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input setting)
+    "pairs_b4": ["--data.batch_size", "4", "--steps", "1000"],  # half the batch, the same samples
+    # the paper's step schedule (lr/5 after 15 of 20 epochs, /25 after 18) scaled to the demo's 5.1 epochs
+    "pairs_b8_decay": ["--optim.milestones", "[3,4]"],
+}
+_CKPT = re.compile(r"step=(\d+)\.ckpt$")
+_SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
+
+
+def run(name: str, seed: int, data: Path, out: Path) -> Path:
+    """Train one candidate at one seed (reused when done) and score each epoch's checkpoint."""
+    folder = out / f"{name}_s{seed}"
+    if (folder / "curve.done").is_file():
+        return folder
+    argv = [sys.executable, "-m", "dipe", "demo", "--data", str(data), "--out", str(folder), "--seed", str(seed),
+            "--no-progress", "--trainer.keep_checkpoints", "last,every=1", *CANDIDATES[name]]  # fmt: skip
+    with open(out / f"{name}_s{seed}.log", "w") as log:
+        subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, check=True)
+    for ckpt in sorted((folder / "train" / "checkpoints").glob("*.ckpt")):
+        subprocess.run([sys.executable, "-m", "dipe", "evaluate", "depth", "--checkpoint", str(ckpt), "--dataset",
+                        "synth", "--data", str(data), "--split", "test", "--out", str(folder / "curve" / ckpt.stem)],
+                       check=True, capture_output=True)  # fmt: skip
+        if ckpt.name != "last.ckpt":
+            ckpt.unlink()
+    (folder / "curve.done").write_text("")
+    return folder
+
+
+def curve(folder: Path) -> dict[int, float]:
+    """step -> test AbsRel (all pixels) of one run; ``last`` is the run's final step."""
+    points: dict[int, float] = {}
+    last_step = json.loads((folder / "train" / "dipe_stage_done.json").read_text())["global_step"]
+    for metrics in sorted((folder / "curve").glob("*/metrics.json")):
+        m = _CKPT.search(metrics.parent.name + ".ckpt")
+        step = int(m.group(1)) if m else last_step
+        points[step] = _abs_rel(json.loads(metrics.read_text()))
+    return dict(sorted(points.items()))
+
+
+def _abs_rel(metrics: dict) -> float:
+    for key in ("abs_rel", "AbsRel"):
+        if key in metrics:
+            return float(metrics[key])
+    for value in metrics.values():
+        if isinstance(value, dict):
+            try:
+                return _abs_rel(value)
+            except KeyError:
+                continue
+    raise KeyError("abs_rel")
+
+
+def seconds_per_step(log: Path) -> float | None:
+    m = _SPEED.search(log.read_text()) if log.is_file() else None
+    return float(m.group(1)) if m else None
+
+
+def table(out: Path, names: list[str], seeds: list[int]) -> str:
+    rows = ["| candidate | seed | test AbsRel at step (samples) | final | s/step in its run |", "|---|---|---|---|---|"]
+    finals: dict[str, list[float]] = {}
+    for name in names:
+        for seed in seeds:
+            folder = out / f"{name}_s{seed}"
+            if not (folder / "curve.done").is_file():
+                continue
+            c = curve(folder)
+            batch = 4 if "--data.batch_size" in CANDIDATES[name] else 8
+            cells = ", ".join(f"{s} ({s * batch}): {a:.3f}" for s, a in c.items())
+            final = c[max(c)]
+            finals.setdefault(name, []).append(final)
+            spd = seconds_per_step(out / f"{name}_s{seed}.log")
+            rows.append(f"| {name} | {seed} | {cells} | {final:.3f} | {spd if spd is not None else '-'} |")
+    lines = ["\n".join(rows), ""]
+    for name, values in finals.items():
+        spread = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
+        lines.append(f"- {name}: final test AbsRel {statistics.mean(values):.3f}{spread} over {len(values)} seed(s)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, required=True, help="the demo benchmark (dipe synth --preset demo)")
+    p.add_argument("--out", type=Path, default=Path("runs/recipe"))
+    p.add_argument("--candidates", default=",".join(CANDIDATES))
+    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--report", action="store_true", help="only print the table of the finished runs")
+    args = p.parse_args(argv)
+    names = args.candidates.split(",")
+    unknown = sorted(set(names) - set(CANDIDATES))
+    if unknown:
+        p.error(f"unknown candidates {unknown}; known: {', '.join(CANDIDATES)}")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    from dipe.system import describe_machine
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.report:
+        for seed in seeds:
+            for name in names:
+                run(name, seed, args.data, args.out)
+    print(f"Machine: {describe_machine()}\n")
+    print(table(args.out, names, seeds))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
