@@ -107,6 +107,10 @@ class OptimConfig:
     weight_decay: float = 0.0
     milestones: tuple[int, ...] = (15, 18)
     gamma: float = 0.2
+    # Linear learning-rate warm-up over the first N optimiser steps (0: none, the paper's). From scratch at
+    # a high lr the depth decoder's sigmoid can saturate in the first ten steps, a constant depth that some
+    # seeds never leave (docs/results_demo.md); a warm-up keeps the first updates small.
+    warmup_steps: int = 0
     pose_decoder_lr_scale: float = 1.0  # the pose decoder's lr is lr * this (1: the paper's single lr)
     # torch's fused Adam: the same update as the per-parameter loop in one kernel over all parameters
     # (several times faster on CPU: BENCHMARKS.md, "SSIM box filter, decoder padding, fused Adam"). False: the loop.
@@ -593,6 +597,8 @@ def validate_config(config: RunConfig) -> None:
 
     if not o.lr > 0:
         raise ValueError(f"config key 'optim.lr' must be positive, got {o.lr}")
+    if isinstance(o.warmup_steps, bool) or not isinstance(o.warmup_steps, int) or o.warmup_steps < 0:
+        raise ValueError(f"config key 'optim.warmup_steps' must be an integer >= 0, got {o.warmup_steps!r}")
     if not 0 < o.gamma <= 1:
         raise ValueError(f"config key 'optim.gamma' must be in (0, 1], got {o.gamma}")
     if list(o.milestones) != sorted(set(o.milestones)) or any(x < 1 for x in o.milestones):

@@ -30,6 +30,11 @@ model:
 optim:
   lr: 5.0e-4
   milestones: [10000]
+  # From scratch at this lr the depth decoder's sigmoid saturated within 10 steps for some seeds (seed 3
+  # of this recipe; seed 1 at batch 4 or with a one-pass pose network), a constant depth that stayed for
+  # hundreds of steps; a linear warm-up over the first 100 steps prevented it in every case tried
+  # (docs/results_demo.md).
+  warmup_steps: 100
 trainer:
   # The recipe: the demo trains exactly this many steps, in float32 on every CPU, so it gives the same
   # numbers on every machine up to float rounding (the clock only caps it when --minutes is given). 500:

@@ -66,6 +66,12 @@ def objective_for_step(config: RunConfig, step: int) -> ObjectiveConfig:
     return dataclasses.replace(objective, **off) if off else objective
 
 
+def warmup_factor(step: int, warmup_steps: int) -> float:
+    """The lr multiplier of ``optim.warmup_steps`` at global ``step``: (step + 1) / N for the first N
+    steps, then 1 (a function of the step only, so a resumed run continues the same ramp)."""
+    return 1.0 if step >= warmup_steps else (step + 1) / warmup_steps
+
+
 def step_scalars(out: StepOutput) -> dict[str, Tensor]:
     """Detached scalars of one step, named for TensorBoard: losses per scale and mask kept-fractions."""
     o = out.objective
@@ -165,7 +171,8 @@ class DiPEModule(L.LightningModule):
         for key, value in scalars.items():
             if key != "loss":
                 self.log(f"train/{key}", value, batch_size=n)
-        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], batch_size=n)
+        lr = self.trainer.optimizers[0].param_groups[0]["lr"]  # the scheduled lr; the step used it x the warm-up
+        self.log("train/lr", lr * warmup_factor(self.global_step, self.config.optim.warmup_steps), batch_size=n)
         if self.config.trainer.auto_mask_warmup_steps:
             self.log("train/auto_mask_on", float(objective.auto_mask), batch_size=n)
         if self.config.trainer.outlier_warmup_steps:
@@ -280,6 +287,23 @@ class DiPEModule(L.LightningModule):
             "optimizer": optimiser,
             "lr_scheduler": {"scheduler": scheduler, "interval": "epoch", "frequency": 1},
         }
+
+    def optimizer_step(self, epoch, batch_idx, optimizer, optimizer_closure=None) -> None:
+        """The scheduled step, with ``optim.warmup_steps``' linear ramp applied to this step only: every
+        group's lr is scaled by (step + 1) / N and restored after, so the epoch schedule and a resumed run
+        (which restores the global step) see the unwarmed values."""
+        factor = warmup_factor(self.global_step, self.config.optim.warmup_steps)
+        if factor == 1.0:
+            optimizer.step(closure=optimizer_closure)
+            return
+        scheduled = [group["lr"] for group in optimizer.param_groups]
+        for group in optimizer.param_groups:
+            group["lr"] *= factor
+        try:
+            optimizer.step(closure=optimizer_closure)
+        finally:
+            for group, lr in zip(optimizer.param_groups, scheduled, strict=True):
+                group["lr"] = lr
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if self.trainer.state.fn == "fit":

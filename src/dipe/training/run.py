@@ -252,6 +252,8 @@ def train(
         else:
             loaded = f"loaded ({source})" if source != "scratch" else "not loaded, from scratch"
             printer(f"  ImageNet weights: {loaded}")
+        if config.optim.warmup_steps:
+            printer(f"  lr warm-up: linear over the first {config.optim.warmup_steps} steps (optim.warmup_steps)")
         if t.auto_mask_warmup_steps and config.objective.auto_mask:
             printer(f"  auto-mask off for the first {t.auto_mask_warmup_steps} steps (trainer.auto_mask_warmup_steps)")
         if t.outlier_warmup_steps and config.objective.outlier_mask:
