@@ -26,6 +26,8 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b4": ["--data.batch_size", "4", "--steps", "1000"],  # half the batch, the same samples
     # the paper's step schedule (lr/5 after 15 of 20 epochs, /25 after 18) scaled to the demo's 5.1 epochs
     "pairs_b8_decay": ["--optim.milestones", "[3,4]"],
+    # a linear lr warm-up over the first 100 steps (optim.warmup_steps; the demo's recipe since 2026-12-18)
+    "pairs_b8_w100": ["--optim.warmup_steps", "100"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
@@ -53,11 +55,13 @@ def run(name: str, seed: int, data: Path, out: Path) -> Path:
 def curve(folder: Path) -> dict[int, float]:
     """step -> test AbsRel (all pixels) of one run; ``last`` is the run's final step."""
     points: dict[int, float] = {}
-    last_step = json.loads((folder / "train" / "dipe_stage_done.json").read_text())["global_step"]
+    done = folder / "train" / "dipe_stage_done.json"  # absent: the run was stopped; its last is an epoch's
+    last_step = json.loads(done.read_text())["global_step"] if done.is_file() else -1
     for metrics in sorted((folder / "curve").glob("*/metrics.json")):
         m = _CKPT.search(metrics.parent.name + ".ckpt")
         step = int(m.group(1)) if m else last_step
-        points[step] = _abs_rel(json.loads(metrics.read_text()))
+        if step >= 0:
+            points[step] = _abs_rel(json.loads(metrics.read_text()))
     return dict(sorted(points.items()))
 
 
@@ -90,9 +94,12 @@ def table(out: Path, names: list[str], seeds: list[int]) -> str:
             c = curve(folder)
             batch = 4 if "--data.batch_size" in CANDIDATES[name] else 8
             cells = ", ".join(f"{s} ({s * batch}): {a:.3f}" for s, a in c.items())
+            spd = seconds_per_step(out / f"{name}_s{seed}.log")
+            if not (folder / "train" / "dipe_stage_done.json").is_file():  # stopped: no final, not averaged
+                rows.append(f"| {name} | {seed} | {cells} | stopped at step {max(c)} | {spd or '-'} |")
+                continue
             final = c[max(c)]
             finals.setdefault(name, []).append(final)
-            spd = seconds_per_step(out / f"{name}_s{seed}.log")
             rows.append(f"| {name} | {seed} | {cells} | {final:.3f} | {spd if spd is not None else '-'} |")
     lines = ["\n".join(rows), ""]
     for name, values in finals.items():

@@ -38,6 +38,10 @@ def test_curves_are_read_by_step_and_the_table_pairs_samples_and_seeds(tmp_path)
     assert "| pairs_b4 | 0 | 196 (784): 0.390, 1000 (4000): 0.180 | 0.180 | 0.55 |" in text  # batch 4: samples
     assert "pairs_b8: final test AbsRel 0.200 ± 0.014 over 2 seed(s)" in text
     assert "all_b8" not in text  # not run: no row
+    (tmp_path / "pairs_b4_s0" / "train" / "dipe_stage_done.json").unlink()  # a run stopped before its end
+    assert demo_recipes.curve(tmp_path / "pairs_b4_s0") == {196: 0.39}
+    text = demo_recipes.table(tmp_path, ["pairs_b4"], [0])
+    assert "| stopped at step 196 |" in text and "pairs_b4: final" not in text
 
 
 def test_unknown_candidates_are_refused_by_name(capsys):
