@@ -61,21 +61,8 @@ def curve(folder: Path) -> dict[int, float]:
         m = _CKPT.search(metrics.parent.name + ".ckpt")
         step = int(m.group(1)) if m else last_step
         if step >= 0:
-            points[step] = _abs_rel(json.loads(metrics.read_text()))
+            points[step] = float(json.loads(metrics.read_text())["abs_rel"])  # all pixels
     return dict(sorted(points.items()))
-
-
-def _abs_rel(metrics: dict) -> float:
-    for key in ("abs_rel", "AbsRel"):
-        if key in metrics:
-            return float(metrics[key])
-    for value in metrics.values():
-        if isinstance(value, dict):
-            try:
-                return _abs_rel(value)
-            except KeyError:
-                continue
-    raise KeyError("abs_rel")
 
 
 def seconds_per_step(log: Path) -> float | None:

@@ -199,9 +199,10 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
         # Stored with the run: computed once (again only for a record of other diagnostics settings).
         diag_settings = {"max_targets": MAX_TARGETS, "correct_within": CORRECT_WITHIN}
         dropped = run_root / "train" / DROPPED_MARKER
-        if missing is None and result.mask_diagnostics.get("settings") != diag_settings and dropped.is_file():
+        stale = missing is None and result.mask_diagnostics.get("settings") != diag_settings
+        if stale and dropped.is_file():
             printer(f"    mask diagnostics: not recomputed, the checkpoints of {run_root} were dropped")
-        elif missing is None and result.mask_diagnostics.get("settings") != diag_settings:
+        elif stale:
             points = training_points(run_root / "train", result.global_step, options.init)
             over = diagnostics_over_training(points, config, data_root, device, printer=printer)
             result.mask_diagnostics = {

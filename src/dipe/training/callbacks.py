@@ -114,13 +114,11 @@ class MetricsFile(L.Callback):
         out = getattr(pl_module, "last_step", None)
         if out is None:
             return
-        from dipe.training.module import step_scalars, warmup_factor
+        from dipe.training.module import step_scalars
 
         row: dict[str, Any] = {"step": step, "epoch": trainer.current_epoch, "rank": 0}
         row.update({k: float(v) for k, v in step_scalars(out).items()})
-        # the lr the step just taken used: the scheduled one times optim.warmup_steps' ramp
-        factor = warmup_factor(step - 1, pl_module.config.optim.warmup_steps)
-        row["lr"] = float(trainer.optimizers[0].param_groups[0]["lr"]) * factor
+        row["lr"] = pl_module.applied_lr(step - 1)  # the step just taken (global_step counts it already)
         self._write(row)
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

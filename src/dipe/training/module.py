@@ -171,8 +171,7 @@ class DiPEModule(L.LightningModule):
         for key, value in scalars.items():
             if key != "loss":
                 self.log(f"train/{key}", value, batch_size=n)
-        lr = self.trainer.optimizers[0].param_groups[0]["lr"]  # the scheduled lr; the step used it x the warm-up
-        self.log("train/lr", lr * warmup_factor(self.global_step, self.config.optim.warmup_steps), batch_size=n)
+        self.log("train/lr", self.applied_lr(self.global_step), batch_size=n)
         if self.config.trainer.auto_mask_warmup_steps:
             self.log("train/auto_mask_on", float(objective.auto_mask), batch_size=n)
         if self.config.trainer.outlier_warmup_steps:
@@ -287,6 +286,11 @@ class DiPEModule(L.LightningModule):
             "optimizer": optimiser,
             "lr_scheduler": {"scheduler": scheduler, "interval": "epoch", "frequency": 1},
         }
+
+    def applied_lr(self, step: int) -> float:
+        """The lr the first group's update uses at global ``step``: the scheduled one times the warm-up."""
+        scheduled = self.trainer.optimizers[0].param_groups[0]["lr"]
+        return float(scheduled) * warmup_factor(step, self.config.optim.warmup_steps)
 
     def optimizer_step(self, epoch, batch_idx, optimizer, optimizer_closure=None) -> None:
         """The scheduled step, with ``optim.warmup_steps``' linear ramp applied to this step only: every

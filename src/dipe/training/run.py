@@ -74,6 +74,7 @@ def train(
     import lightning as L
     from lightning.pytorch.loggers import TensorBoardLogger
 
+    from dipe.system import usable_cores
     from dipe.training.callbacks import (
         AtomicCheckpointIO,
         AtomicModelCheckpoint,
@@ -123,9 +124,8 @@ def train(
     channels_last = (
         layout.channels_last if layout is not None else resolve_channels_last(t.channels_last, "", *size, "gpu")
     )
-    from dipe.system import usable_cores
-
-    loader_workers = resolve_loader_workers(config.data.num_workers, accelerator)
+    cores = usable_cores()
+    loader_workers = resolve_loader_workers(config.data.num_workers, accelerator, cores)
     L.seed_everything(t.seed, workers=True, verbose=False)
     module = DiPEModule(config, channels_last=channels_last)
     if config.model.init_from and ckpt_path is None:  # a new run from another run's weights (fresh optimiser)
@@ -244,7 +244,7 @@ def train(
         printer(
             f"  batch: {per_process} per process, {per_process * trainer.world_size} in all; "
             f"{loader_workers} loader workers"
-            + (f" (data.num_workers: auto, {usable_cores()} usable cores)" if config.data.num_workers == "auto" else "")
+            + (f" (data.num_workers: auto, {cores} usable cores)" if config.data.num_workers == "auto" else "")
         )
         source = module.pretrained_source
         if config.model.init_from:
