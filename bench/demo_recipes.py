@@ -20,17 +20,35 @@ import subprocess
 import sys
 from pathlib import Path
 
+# Each names the warm-up explicitly: configs/demo.yaml gained ``optim.warmup_steps: 100`` on 2026-12-18, after
+# the first three candidates were run without one, so a folder keeps its meaning whatever the yaml says now.
+_NO_WARMUP = ["--optim.warmup_steps", "0"]
 CANDIDATES: dict[str, list[str]] = {
-    "pairs_b8": [],  # the demo's recipe: batch 8, pose from pairs, 500 steps
-    "all_b8": ["--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input setting)
-    "pairs_b4": ["--data.batch_size", "4", "--steps", "1000"],  # half the batch, the same samples
+    "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
+    "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
+    "pairs_b4": [*_NO_WARMUP, "--data.batch_size", "4", "--steps", "1000"],  # half the batch, the same samples
     # the paper's step schedule (lr/5 after 15 of 20 epochs, /25 after 18) scaled to the demo's 5.1 epochs
-    "pairs_b8_decay": ["--optim.milestones", "[3,4]"],
-    # a linear lr warm-up over the first 100 steps (optim.warmup_steps; the demo's recipe since 2026-12-18)
+    "pairs_b8_decay": [*_NO_WARMUP, "--optim.milestones", "[3,4]"],
+    # a linear lr warm-up over the first 100 steps: the demo's recipe since 2026-12-18
     "pairs_b8_w100": ["--optim.warmup_steps", "100"],
+    # the recipe with the warm-up and the scaled step decay: lr 5e-4 to step 293, 1e-4 to 391, 2e-5 to 500
+    "pairs_b8_w100_decay": ["--optim.warmup_steps", "100", "--optim.milestones", "[3,4]"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
+
+
+def to_score(ckpts: list[Path]) -> list[Path]:
+    """The checkpoints to score once each: ``last.ckpt`` is a link to the final epoch's file when the run ended
+    on an epoch's last step, and is then scored under that file's name (its step) rather than twice."""
+    return [c for c in ckpts if not c.is_symlink()]
+
+
+def to_delete(ckpts: list[Path]) -> list[Path]:
+    """Every scored checkpoint but the final one (``last.ckpt``, or the file it links to), after scoring."""
+    last = next((c for c in ckpts if c.name == "last.ckpt"), None)
+    keep = last.resolve() if last is not None else None
+    return [c for c in to_score(ckpts) if c.name != "last.ckpt" and c.resolve() != keep]
 
 
 def run(name: str, seed: int, data: Path, out: Path) -> Path:
@@ -38,16 +56,19 @@ def run(name: str, seed: int, data: Path, out: Path) -> Path:
     folder = out / f"{name}_s{seed}"
     if (folder / "curve.done").is_file():
         return folder
-    argv = [sys.executable, "-m", "dipe", "demo", "--data", str(data), "--out", str(folder), "--seed", str(seed),
-            "--no-progress", "--trainer.keep_checkpoints", "last,every=1", *CANDIDATES[name]]  # fmt: skip
-    with open(out / f"{name}_s{seed}.log", "w") as log:
-        subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, check=True)
-    for ckpt in sorted((folder / "train" / "checkpoints").glob("*.ckpt")):
-        subprocess.run([sys.executable, "-m", "dipe", "evaluate", "depth", "--checkpoint", str(ckpt), "--dataset",
-                        "synth", "--data", str(data), "--split", "test", "--out", str(folder / "curve" / ckpt.stem)],
-                       check=True, capture_output=True)  # fmt: skip
-        if ckpt.name != "last.ckpt":
-            ckpt.unlink()
+    if not (folder / "train" / "dipe_stage_done.json").is_file():  # trained already: only score what is left
+        argv = [sys.executable, "-m", "dipe", "demo", "--data", str(data), "--out", str(folder), "--seed", str(seed),
+                "--no-progress", "--trainer.keep_checkpoints", "last,every=1", *CANDIDATES[name]]  # fmt: skip
+        with open(out / f"{name}_s{seed}.log", "w") as log:
+            subprocess.run(argv, stdout=log, stderr=subprocess.STDOUT, check=True)
+    ckpts = sorted((folder / "train" / "checkpoints").glob("*.ckpt"))
+    for ckpt in to_score(ckpts):
+        if not (folder / "curve" / ckpt.stem / "metrics.json").is_file():
+            subprocess.run([sys.executable, "-m", "dipe", "evaluate", "depth", "--checkpoint", str(ckpt), "--dataset",
+                            "synth", "--data", str(data), "--split", "test", "--out", str(folder / "curve" / ckpt.stem)],
+                           check=True, capture_output=True)  # fmt: skip
+    for ckpt in to_delete(ckpts):
+        ckpt.unlink()
     (folder / "curve.done").write_text("")
     return folder
 
@@ -79,7 +100,8 @@ def table(out: Path, names: list[str], seeds: list[int]) -> str:
             if not (folder / "curve.done").is_file():
                 continue
             c = curve(folder)
-            batch = 4 if "--data.batch_size" in CANDIDATES[name] else 8
+            args = CANDIDATES[name]
+            batch = int(args[args.index("--data.batch_size") + 1]) if "--data.batch_size" in args else 8
             cells = ", ".join(f"{s} ({s * batch}): {a:.3f}" for s, a in c.items())
             spd = seconds_per_step(out / f"{name}_s{seed}.log")
             if not (folder / "train" / "dipe_stage_done.json").is_file():  # stopped: no final, not averaged

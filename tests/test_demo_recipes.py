@@ -48,3 +48,22 @@ def test_unknown_candidates_are_refused_by_name(capsys):
     with pytest.raises(SystemExit):
         demo_recipes.main(["--data", "d", "--candidates", "pairs_b8,bigger", "--report"])
     assert "unknown candidates ['bigger']" in capsys.readouterr().err
+
+
+def test_a_last_link_is_scored_under_its_target_and_the_final_checkpoint_survives(tmp_path):
+    # keep_checkpoints "last,every=1" makes last.ckpt a link when the run ends on an epoch's last step; the
+    # script once scored the epoch file, deleted it and then failed on the dangling link
+    ckpts = tmp_path / "checkpoints"
+    ckpts.mkdir()
+    for stem in ("epoch=00-step=000098", "epoch=04-step=000490", "epoch=05-step=000500"):
+        (ckpts / f"{stem}.ckpt").write_bytes(b"x")
+    (ckpts / "last.ckpt").symlink_to("epoch=05-step=000500.ckpt")
+    found = sorted(ckpts.glob("*.ckpt"))
+    assert [c.name for c in demo_recipes.to_score(found)] == [
+        "epoch=00-step=000098.ckpt", "epoch=04-step=000490.ckpt", "epoch=05-step=000500.ckpt"]  # fmt: skip
+    assert [c.name for c in demo_recipes.to_delete(found)] == ["epoch=00-step=000098.ckpt", "epoch=04-step=000490.ckpt"]
+    (ckpts / "last.ckpt").unlink()  # a run stopped mid-epoch: last.ckpt is a file of its own, kept
+    (ckpts / "last.ckpt").write_bytes(b"y")
+    found = sorted(ckpts.glob("*.ckpt"))
+    assert "last.ckpt" in [c.name for c in demo_recipes.to_score(found)]
+    assert "last.ckpt" not in [c.name for c in demo_recipes.to_delete(found)]
