@@ -33,6 +33,11 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b8_w100": ["--optim.warmup_steps", "100"],
     # the recipe with the warm-up and the scaled step decay: lr 5e-4 to step 293, 1e-4 to 391, 2e-5 to 500
     "pairs_b8_w100_decay": ["--optim.warmup_steps", "100", "--optim.milestones", "[3,4]"],
+    # twice the lr, which the warm-up may now allow: does the recipe learn in fewer steps?
+    "pairs_b8_w100_lr1e3": ["--optim.warmup_steps", "100", "--optim.lr", "1e-3"],
+    # the recipe in the other memory format: other kernels, so other float rounding, as on another CPU kind;
+    # how far does the same seed land from itself when only the rounding changes?
+    "pairs_b8_w100_nchw": ["--optim.warmup_steps", "100", "--trainer.channels_last", "false"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
@@ -64,9 +69,9 @@ def run(name: str, seed: int, data: Path, out: Path) -> Path:
     ckpts = sorted((folder / "train" / "checkpoints").glob("*.ckpt"))
     for ckpt in to_score(ckpts):
         if not (folder / "curve" / ckpt.stem / "metrics.json").is_file():
-            subprocess.run([sys.executable, "-m", "dipe", "evaluate", "depth", "--checkpoint", str(ckpt), "--dataset",
-                            "synth", "--data", str(data), "--split", "test", "--out", str(folder / "curve" / ckpt.stem)],
-                           check=True, capture_output=True)  # fmt: skip
+            argv = [sys.executable, "-m", "dipe", "evaluate", "depth", "--checkpoint", str(ckpt), "--dataset", "synth",
+                    "--data", str(data), "--split", "test", "--out", str(folder / "curve" / ckpt.stem)]  # fmt: skip
+            subprocess.run(argv, check=True, capture_output=True)
     for ckpt in to_delete(ckpts):
         ckpt.unlink()
     (folder / "curve.done").write_text("")

@@ -308,3 +308,45 @@ def test_auto_mask_warmup_trains_the_first_steps_without_it_then_with_it(data_ro
     assert any("auto-mask off for the first 2 steps" in s for s in lines)
     with pytest.raises(ValueError, match=r"trainer.auto_mask_warmup_steps.*-1"):
         load_config(None, tiny_overrides(data_root, tmp_path / "y", **{"trainer.auto_mask_warmup_steps": -1}))
+
+
+def test_disparity_spread_and_the_collapse_warning_by_hand():
+    from dipe.training.module import COLLAPSED_SPREAD, collapse_message, disparity_spread
+
+    two = torch.tensor([[0.0, 0, 0, 0, 1, 1, 1, 1], [0.3] * 8]).reshape(2, 1, 2, 4)  # per image: 8 pixels
+    spread = disparity_spread(two)
+    assert spread.tolist() == pytest.approx([(8 * 0.25 / 7) ** 0.5, 0.0])  # unbiased std of {0,0,0,0,1,1,1,1}
+    # a sigmoid saturated at 0: tiny values, large relative spread, yet one depth everywhere
+    tiny = torch.tensor([1e-27, 3e-27, 2e-27, 5e-27]).reshape(1, 1, 2, 2)
+    assert float(disparity_spread(tiny)[0]) < COLLAPSED_SPREAD
+    message = collapse_message(1e-26, 40)
+    assert message is not None and "one constant depth" in message and "at step 40" in message
+    assert "--optim.warmup_steps" in message
+    assert collapse_message(0.1, 40) is None and collapse_message(float("nan"), 40) is None
+
+
+def test_a_collapsed_depth_network_is_reported_at_the_end_of_the_run(data_root, tmp_path, monkeypatch, trained):
+    import dipe.training.module as module_mod
+
+    real = module_mod.build_networks
+
+    def saturated(*args, **kwargs):  # every disparity head's sigmoid at 0, as the collapse of docs/results_demo.md
+        depth_net, pose_net = real(*args, **kwargs)
+        for head in depth_net.decoder.heads:
+            torch.nn.init.zeros_(head[1].weight)
+            torch.nn.init.constant_(head[1].bias, -60.0)
+        return depth_net, pose_net
+
+    monkeypatch.setattr(module_mod, "build_networks", saturated)
+    extra = {"log.tensorboard": False, "trainer.max_epochs": 1}
+    cfg = load_config(None, tiny_overrides(data_root, tmp_path / "run", **extra))
+    lines: list[str] = []
+    result = train(cfg, printer=lines.append)
+    assert "one constant depth" in lines[-1] and f"at step {result.global_step})" in lines[-1]
+    rows = [json.loads(s) for s in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["val/disp_spread"] for r in rows if "val/disp_spread" in r][-1] < 1e-20
+    # the healthy run of the fixture: its spread is logged, well above the threshold, and nothing is said
+    rows = [json.loads(s) for s in (trained.run / "metrics.jsonl").read_text().splitlines()]
+    spreads = [r["val/disp_spread"] for r in rows if "val/disp_spread" in r]
+    assert len(spreads) == 2 and min(spreads) > 1e-3
+    assert not any("constant depth" in s for s in trained.lines)

@@ -85,6 +85,31 @@ def step_scalars(out: StepOutput) -> dict[str, Tensor]:
     return scalars
 
 
+# Below this spread of the sigmoid disparity over an image's pixels the depth network predicts one depth
+# everywhere: its sigmoid saturated (at lr 5e-4 from scratch, within 10 steps for some seeds; measured
+# 1e-26 on such a network, 0.09-0.13 on a healthy demo network; docs/results_demo.md).
+COLLAPSED_SPREAD = 1e-4
+
+
+def disparity_spread(disp: Tensor) -> Tensor:
+    """Per image, the standard deviation of the network's sigmoid disparity ``[B, 1, H, W]`` over its pixels
+    (``[B]``). Absolute, not relative: a sigmoid saturated at 0 has tiny values whose relative spread is large."""
+    return disp.detach().flatten(1).double().std(1)
+
+
+def collapse_message(spread: float, step: int) -> str | None:
+    """The console's warning when the last validation's mean :func:`disparity_spread` is below
+    :data:`COLLAPSED_SPREAD`; None for a network whose depth varies."""
+    if not spread < COLLAPSED_SPREAD:  # NaN (no validation) is not a collapse
+        return None
+    return (
+        f"warning: the depth network predicts one constant depth (disparity spread {spread:.1e} over the "
+        f"validation images at step {step}): its sigmoid saturated and the result is meaningless. From scratch "
+        "at a high learning rate this happens in the first steps; a linear warm-up prevents it "
+        "(--optim.warmup_steps 100, docs/results_demo.md), or lower --optim.lr."
+    )
+
+
 def validation_depth_metrics(
     gt: Tensor, disp: Tensor, min_depth: float, max_depth: float, eval_max_depth: float = 80.0
 ) -> list[dict[str, float]]:
@@ -227,12 +252,15 @@ class DiPEModule(L.LightningModule):
     def on_validation_epoch_start(self) -> None:
         self._val_loss: list[Tensor] = []  # per batch: (loss * n, photometric * n, n), on the device
         self._val_depth = [0.0] * (len(DEPTH_METRICS) + 1)  # sums of each metric over images, and their count
+        self._val_spread = [0.0, 0.0]  # sum of disparity_spread over images, and their count
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
         n = float(len(batch))
         loss, photometric = out.loss.detach().double(), out.objective.photometric[0].detach().double()
         self._val_loss.append(torch.stack([loss * n, photometric * n, torch.ones_like(loss) * n]))
+        self._val_spread[0] += float(disparity_spread(out.disps[0]).sum())
+        self._val_spread[1] += n
         if batch.depth is not None:
             o = self.config.objective
             rows = validation_depth_metrics(
@@ -248,7 +276,7 @@ class DiPEModule(L.LightningModule):
         where averaging per-process means (or Lightning's weighted sync, which rounds an integer mean
         of the counts) is not."""
         loss = torch.stack(self._val_loss).sum(0) if self._val_loss else torch.zeros(3, dtype=torch.float64)
-        depth = torch.as_tensor(self._val_depth, dtype=torch.float64)
+        depth = torch.as_tensor(self._val_spread + self._val_depth, dtype=torch.float64)
         totals = torch.cat([loss.to(self.device), depth.to(self.device)])
         if self.trainer.world_size > 1:
             totals = self.trainer.strategy.reduce(totals, reduce_op="sum")
@@ -257,10 +285,12 @@ class DiPEModule(L.LightningModule):
         if t[2] > 0:
             self.log("val/loss", t[0] / t[2], prog_bar=True, sync_dist=True)
             self.log("val/photometric", t[1] / t[2], sync_dist=True)
+        if t[4] > 0:
+            self.log("val/disp_spread", t[3] / t[4], sync_dist=True)
         count = t[-1]
         if count > 0:
             for i, name in enumerate(DEPTH_METRICS):
-                self.log(f"val/{name}", t[3 + i] / count, prog_bar=name == "abs_rel", sync_dist=True)
+                self.log(f"val/{name}", t[5 + i] / count, prog_bar=name == "abs_rel", sync_dist=True)
 
     # -- optimiser and checkpoint -------------------------------------------------------------------
 

@@ -7,6 +7,7 @@ Run folder layout (``config.run_dir``): ``config.yaml``, ``checkpoints/last.ckpt
 
 from __future__ import annotations
 
+import math
 import os
 import time
 import warnings
@@ -102,7 +103,7 @@ def train(
         resolve_channels_last,
         resolve_loader_workers,
     )
-    from dipe.training.module import DiPEModule
+    from dipe.training.module import DiPEModule, collapse_message
     from dipe.training.progress import RunClock, StepProgressBar, TimeCap
 
     config = config_from_dict(_as_dict(config))  # re-validate: a config edited in code is checked too
@@ -286,6 +287,9 @@ def train(
     )
     if trainer.is_global_zero and p.stop_reason:
         printer(f"  {result.stop_message()}")
+    collapsed = collapse_message(metrics.get("val/disp_spread", math.nan), trainer.global_step)
+    if trainer.is_global_zero and collapsed:
+        printer(f"  {collapsed}")
     return result
 
 
