@@ -17,7 +17,9 @@ def register(subparsers) -> None:
         "demo",
         help="train DiPE on a synthetic benchmark for a fixed number of steps and write a report",
         description="Generate (or reuse) the demo synthetic benchmark, train DiPE for the recipe's number of "
-        "steps (the preset's trainer.max_steps, so every machine trains the same recipe; a run repeats exactly on one machine, while another CPU's float rounding moves the result about as far as another seed does), evaluate depth and "
+        "steps (the preset's trainer.max_steps, so every machine trains the same recipe; a run repeats exactly "
+        "on one machine, while another CPU's float rounding moves the result about as far as another seed does), "
+        "evaluate depth and "
         "ego-motion on held-out sequences and write report.html / report.md in --out. After the first steps it "
         "prints the measured speed and the expected end. Run it again after Ctrl-C to resume. The training "
         "set-up is the packaged configs/demo.yaml; change it with dotted overrides (--optim.lr 1e-4).",
