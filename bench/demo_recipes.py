@@ -23,6 +23,7 @@ from pathlib import Path
 # Each names the warm-up explicitly: configs/demo.yaml gained ``optim.warmup_steps: 100`` on 2026-12-18, after
 # the first three candidates were run without one, so a folder keeps its meaning whatever the yaml says now.
 _NO_WARMUP = ["--optim.warmup_steps", "0"]
+_WARMUP = ["--optim.warmup_steps", "100"]
 CANDIDATES: dict[str, list[str]] = {
     "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
     "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
@@ -30,14 +31,14 @@ CANDIDATES: dict[str, list[str]] = {
     # the paper's step schedule (lr/5 after 15 of 20 epochs, /25 after 18) scaled to the demo's 5.1 epochs
     "pairs_b8_decay": [*_NO_WARMUP, "--optim.milestones", "[3,4]"],
     # a linear lr warm-up over the first 100 steps: the demo's recipe since 2026-12-18
-    "pairs_b8_w100": ["--optim.warmup_steps", "100"],
+    "pairs_b8_w100": _WARMUP,
     # the recipe with the warm-up and the scaled step decay: lr 5e-4 to step 293, 1e-4 to 391, 2e-5 to 500
-    "pairs_b8_w100_decay": ["--optim.warmup_steps", "100", "--optim.milestones", "[3,4]"],
+    "pairs_b8_w100_decay": [*_WARMUP, "--optim.milestones", "[3,4]"],
     # twice the lr, which the warm-up may now allow: does the recipe learn in fewer steps?
-    "pairs_b8_w100_lr1e3": ["--optim.warmup_steps", "100", "--optim.lr", "1e-3"],
+    "pairs_b8_w100_lr1e3": [*_WARMUP, "--optim.lr", "1e-3"],
     # the recipe in the other memory format: other kernels, so other float rounding, as on another CPU kind;
     # how far does the same seed land from itself when only the rounding changes?
-    "pairs_b8_w100_nchw": ["--optim.warmup_steps", "100", "--trainer.channels_last", "false"],
+    "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

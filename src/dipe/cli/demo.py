@@ -19,10 +19,9 @@ def register(subparsers) -> None:
         description="Generate (or reuse) the demo synthetic benchmark, train DiPE for the recipe's number of "
         "steps (the preset's trainer.max_steps, so every machine trains the same recipe; a run repeats exactly "
         "on one machine, while another CPU's float rounding moves the result about as far as another seed does), "
-        "evaluate depth and "
-        "ego-motion on held-out sequences and write report.html / report.md in --out. After the first steps it "
-        "prints the measured speed and the expected end. Run it again after Ctrl-C to resume. The training "
-        "set-up is the packaged configs/demo.yaml; change it with dotted overrides (--optim.lr 1e-4).",
+        "evaluate depth and ego-motion on held-out sequences and write report.html / report.md in --out. After "
+        "the first steps it prints the measured speed and the expected end. Run it again after Ctrl-C to resume. "
+        "The training set-up is the packaged configs/demo.yaml; change it with dotted overrides (--optim.lr 1e-4).",
         epilog="Exit status: 0 when the report is written (also for a run --minutes stopped short: its report "
         "and last lines say so); 1 when --minutes stopped training before its first step (the report, written, "
         "says that no step finished); 2 for a bad argument.",

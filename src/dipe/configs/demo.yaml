@@ -40,9 +40,9 @@ trainer:
   # same recipe (the clock only caps it when --minutes is given). A run repeats exactly on one machine; on
   # another CPU kind the float rounding differs and moves the result about as far as another seed does
   # (0.182 +- 0.035 test AbsRel over four seeds; the same seed in another memory format 0.177 against
-  # 0.227: docs/results_demo.md). 500:
-  # 10-12 minutes of training on a 2-core AMD EPYC (Zen 3, AVX2, 1.2-1.4 s per step with loading), 6 on the 2-core
-  # Xeon (AMX, 0.66 s per fp32 step); docs/results_demo.md has the learning curve it was chosen from.
+  # 0.227: docs/results_demo.md). 500 steps: 10-12 minutes of training on a 2-core AMD EPYC (Zen 3, AVX2,
+  # 1.2-1.4 s per step with loading), 6 on the 2-core Xeon (AMX, 0.66 s per fp32 step); docs/results_demo.md
+  # has the learning curves and seeds it was chosen from.
   max_steps: 500
   max_epochs: 10000  # the steps decide, not the epochs
   devices: 1

@@ -250,17 +250,16 @@ class DiPEModule(L.LightningModule):
         )
 
     def on_validation_epoch_start(self) -> None:
-        self._val_loss: list[Tensor] = []  # per batch: (loss * n, photometric * n, n), on the device
+        # per batch, on the device (no host sync): (loss * n, photometric * n, n, sum of disparity_spread)
+        self._val_loss: list[Tensor] = []
         self._val_depth = [0.0] * (len(DEPTH_METRICS) + 1)  # sums of each metric over images, and their count
-        self._val_spread: list[Tensor] = []  # per batch: (sum of disparity_spread, n), on the device
 
     def validation_step(self, batch: Batch, batch_idx: int) -> None:
         out = compute_losses(batch, self.depth_net, self.pose_net, self.config.objective, self.objective_fn)
         n = float(len(batch))
         loss, photometric = out.loss.detach().double(), out.objective.photometric[0].detach().double()
-        self._val_loss.append(torch.stack([loss * n, photometric * n, torch.ones_like(loss) * n]))
-        spread = disparity_spread(out.disps[0]).sum()  # no host sync: summed over batches at the epoch's end
-        self._val_spread.append(torch.stack([spread, torch.ones_like(spread) * n]))
+        spread = disparity_spread(out.disps[0]).sum()
+        self._val_loss.append(torch.stack([loss * n, photometric * n, torch.ones_like(loss) * n, spread]))
         if batch.depth is not None:
             o = self.config.objective
             rows = validation_depth_metrics(
@@ -275,10 +274,9 @@ class DiPEModule(L.LightningModule):
         counts are added over the processes (one all-reduce), then divided: exact for uneven shards,
         where averaging per-process means (or Lightning's weighted sync, which rounds an integer mean
         of the counts) is not."""
-        loss = torch.stack(self._val_loss).sum(0) if self._val_loss else torch.zeros(3, dtype=torch.float64)
-        spread = torch.stack(self._val_spread).sum(0) if self._val_spread else torch.zeros(2, dtype=torch.float64)
+        loss = torch.stack(self._val_loss).sum(0) if self._val_loss else torch.zeros(4, dtype=torch.float64)
         depth = torch.as_tensor(self._val_depth, dtype=torch.float64)
-        totals = torch.cat([loss.to(self.device), spread.to(self.device), depth.to(self.device)])
+        totals = torch.cat([loss.to(self.device), depth.to(self.device)])
         if self.trainer.world_size > 1:
             totals = self.trainer.strategy.reduce(totals, reduce_op="sum")
         t = totals.cpu().tolist()
@@ -286,12 +284,11 @@ class DiPEModule(L.LightningModule):
         if t[2] > 0:
             self.log("val/loss", t[0] / t[2], prog_bar=True, sync_dist=True)
             self.log("val/photometric", t[1] / t[2], sync_dist=True)
-        if t[4] > 0:
-            self.log("val/disp_spread", t[3] / t[4], sync_dist=True)
+            self.log("val/disp_spread", t[3] / t[2], sync_dist=True)
         count = t[-1]
         if count > 0:
             for i, name in enumerate(DEPTH_METRICS):
-                self.log(f"val/{name}", t[5 + i] / count, prog_bar=name == "abs_rel", sync_dist=True)
+                self.log(f"val/{name}", t[4 + i] / count, prog_bar=name == "abs_rel", sync_dist=True)
 
     # -- optimiser and checkpoint -------------------------------------------------------------------
 
