@@ -52,6 +52,10 @@ def build_case(args: argparse.Namespace) -> dict:
             net.validate = False
         if args.channels_last:
             net.to(memory_format=torch.channels_last)
+        if getattr(args, "coarse_conv", "native") == "im2col":  # as the trainer: after the memory format
+            from dipe.models.coarse_conv import use_coarse_conv
+
+            use_coarse_conv(net.encoder)
     params = list(depth_net.parameters()) + list(pose_net.parameters())
     opt = torch.optim.Adam(params, lr=1e-4, fused=args.adam == "fused")  # fused: as the trainer (optim.fused)
     objective_fn = dipe_objective
@@ -139,6 +143,7 @@ def run_case(args: argparse.Namespace) -> dict:
         "recompute": args.recompute,
         "adam": args.adam,
         "pose_mode": args.pose_mode,
+        "coarse_conv": args.coarse_conv,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -189,6 +194,13 @@ def main() -> int:
         choices=["pairs", "all"],
         help="model.pose_mode: pairs (the paper's depth setting, one pass per source) or all (one pass)",
     )
+    p.add_argument(
+        "--coarse-conv",
+        default="native",
+        help="trainer.coarse_conv per case, comma-separated: native (oneDNN), im2col (the encoders' last "
+        "stage as NCHW matrix products on small maps), e.g. native,im2col to time old against new",
+    )
+    p.add_argument("--rounds", type=int, default=1, help="repeat the whole grid, alternating its cases")
     p.add_argument("--device", default="cuda" if _cuda() else "cpu")
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--steps", type=int, default=5)
@@ -207,45 +219,52 @@ def main() -> int:
         return 0
 
     rows = []
-    for spec in args.sizes.split(","):
-        size, batch = spec.split(":")
-        for precision in args.precisions.split(","):
-            for mode in args.modes.split(","):
-                for outlier in args.outlier.split(","):
-                    cmd = [
-                        sys.executable,
-                        __file__,
-                        "--case",
-                        "--size",
-                        size,
-                        "--batch",
-                        batch,
-                        "--mode",
-                        mode,
-                        "--precision",
-                        precision,
-                        "--device",
-                        args.device,
-                        "--warmup",
-                        str(args.warmup),
-                        "--steps",
-                        str(args.steps),
-                    ]
-                    if outlier == "off":
-                        cmd.append("--no-outlier")
-                    if args.channels_last:
-                        cmd.append("--channels-last")
-                    cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam]
-                    cmd += ["--pose-mode", args.pose_mode] + (
-                        ["--recompute"] if args.recompute else []
-                    )
-                    out = subprocess.run(cmd, capture_output=True, text=True)
-                    if out.returncode != 0:
-                        print(out.stderr, file=sys.stderr)
-                        return 1
-                    row = json.loads(out.stdout.strip().splitlines()[-1])
-                    rows.append(row)
-                    print(_format_row(row), flush=True)
+    grid = [
+        (spec.split(":"), precision, mode, outlier, coarse)
+        for _ in range(args.rounds)
+        for spec in args.sizes.split(",")
+        for precision in args.precisions.split(",")
+        for mode in args.modes.split(",")
+        for outlier in args.outlier.split(",")
+        for coarse in args.coarse_conv.split(",")
+    ]
+    if any(c[-1] not in ("native", "im2col") for c in grid):
+        p.error(f"--coarse-conv: native and/or im2col, got {args.coarse_conv!r}")
+    for (size, batch), precision, mode, outlier, coarse in grid:
+        cmd = [
+            sys.executable,
+            __file__,
+            "--case",
+            "--size",
+            size,
+            "--batch",
+            batch,
+            "--mode",
+            mode,
+            "--precision",
+            precision,
+            "--device",
+            args.device,
+            "--warmup",
+            str(args.warmup),
+            "--steps",
+            str(args.steps),
+        ]
+        if outlier == "off":
+            cmd.append("--no-outlier")
+        if args.channels_last:
+            cmd.append("--channels-last")
+        cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam]
+        cmd += ["--coarse-conv", coarse, "--pose-mode", args.pose_mode] + (
+            ["--recompute"] if args.recompute else []
+        )
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode != 0:
+            print(out.stderr, file=sys.stderr)
+            return 1
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        print(_format_row(row), flush=True)
     table = _table(rows)
     header = (
         f"### {args.title} ({date.today().isoformat()})\n\nMachine: {machine()}; device {args.device}; "
@@ -282,6 +301,7 @@ def _format_row(r: dict) -> str:
         + (f" compile:{r['compile']}" if r.get("compile", "off") != "off" else "")
         + (" adam:loop" if r.get("adam") == "loop" else "")
         + (" pose:all" if r.get("pose_mode") == "all" else "")
+        + (" coarse:im2col" if r.get("coarse_conv") == "im2col" else "")
         + (" recompute" if r.get("recompute") else ""),
         r["mode"],
         "on" if r["outlier"] else "off",

@@ -116,3 +116,30 @@ def test_the_loader_worker_count_does_not_change_training(tmp_path):
             assert "; 2 loader workers" in summary and "auto" not in summary
     assert weights[0].keys() == weights[1].keys()
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+
+
+def test_coarse_conv_auto_is_im2col_on_avx2_at_small_sizes_only():
+    """The encoders' last stage as NCHW matrix products: measured faster on AVX2 at 160x64 (2x5 maps), not
+    measured on AVX-512/AMX or GPUs, and left to oneDNN on the larger maps of 320x96 and up."""
+    from dipe.training.device import resolve_coarse_conv
+
+    assert resolve_coarse_conv("auto", "AVX2", 64, 160)  # 2x5 = 10 pixels
+    assert resolve_coarse_conv("auto", "AVX2", 96, 160)  # 3x5 = 15
+    assert not resolve_coarse_conv("auto", "AVX2", 96, 320)  # 3x10 = 30
+    assert not resolve_coarse_conv("auto", "AVX2", 192, 640)
+    assert not resolve_coarse_conv("auto", "AMX", 64, 160) and not resolve_coarse_conv("auto", "AVX-512", 64, 160)
+    assert not resolve_coarse_conv("auto", "AVX2", 64, 160, accelerator="gpu")
+    assert resolve_coarse_conv("im2col", "AMX", 192, 640) and not resolve_coarse_conv("native", "AVX2", 64, 160)
+
+    demo = cpu_layout(TrainerConfig(), flags=AVX2, cores=2, size=(64, 160))
+    assert demo.coarse_conv and "encoder stage 4 as NCHW im2col (trainer.coarse_conv)" in demo.summary("32")
+    assert not cpu_layout(TrainerConfig(), flags=AMX, cores=2, size=(64, 160)).coarse_conv
+    forced = cpu_layout(TrainerConfig(coarse_conv="native"), flags=AVX2, cores=2, size=(64, 160))
+    assert not forced.coarse_conv and "im2col" not in forced.summary("32")
+
+
+def test_coarse_conv_takes_auto_native_or_im2col_only():
+    assert load_config(None, {}).trainer.coarse_conv == "auto"
+    assert load_config(None, {"trainer.coarse_conv": "native"}).trainer.coarse_conv == "native"
+    with pytest.raises(ValueError, match="trainer.coarse_conv"):
+        load_config(None, {"trainer.coarse_conv": "unfold"})

@@ -53,6 +53,7 @@ __all__ = [
 PRECISIONS = ("32", "16-mixed", "bf16-mixed", "64", "auto")
 MATMUL_PRECISIONS = ("highest", "high", "medium")
 COMPILE_MODES = ("off", "objective", "all")
+COARSE_CONV_CHOICES = ("auto", "native", "im2col")
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
 
 
@@ -157,6 +158,11 @@ class TrainerConfig:
     # (dipe.training.device.resolve_channels_last; it wins on AVX-512/AMX and at small sizes on AVX2, and
     # loses 6-17% on AVX2 from 320x96 up: BENCHMARKS.md); channels_last on a GPU.
     channels_last: bool | str = "auto"
+    # The encoders' last stage on maps of at most 16 pixels (2x5 at 160x64): "im2col" runs it in NCHW as one
+    # matrix product per convolution, "native" leaves it to the framework's convolution, "auto" picks im2col on
+    # CPUs without AVX-512/AMX when the training size gives such maps (dipe.training.device.resolve_coarse_conv;
+    # the demo's step 0.85 -> 0.75 s on AVX2, BENCHMARKS.md). Same weights either way.
+    coarse_conv: str = "auto"
     # Intra-op threads of a CPU run; 0: the cores this process may use (its affinity). Printed in the
     # run summary with the CPU's ISA (dipe.training.device.cpu_layout).
     cpu_threads: int = 0
@@ -657,6 +663,10 @@ def validate_config(config: RunConfig) -> None:
         )
     if not isinstance(t.channels_last, bool) and t.channels_last != "auto":
         raise ValueError(f"config key 'trainer.channels_last' must be true, false or auto, got {t.channels_last!r}")
+    if t.coarse_conv not in COARSE_CONV_CHOICES:
+        raise ValueError(
+            f"config key 'trainer.coarse_conv' must be one of {', '.join(COARSE_CONV_CHOICES)}, got {t.coarse_conv!r}"
+        )
     if t.cpu_threads < 0:
         raise ValueError(f"config key 'trainer.cpu_threads' must be >= 0 (0: every usable core), got {t.cpu_threads}")
     if t.auto_mask_warmup_steps < 0:

@@ -68,6 +68,7 @@ class ResnetEncoder(nn.Module):
         self.layer1, self.layer2, self.layer3, self.layer4 = net.layer1, net.layer2, net.layer3, net.layer4
         e = 1 if num_layers < 50 else 4
         self.channels: tuple[int, ...] = (64, 64 * e, 128 * e, 256 * e, 512 * e)
+        self.coarse_nchw = False  # set by dipe.models.coarse_conv.use_coarse_conv: layer4 runs in NCHW
 
     def forward(self, x: Tensor) -> list[Tensor]:
         """``x [B, 3n, H, W]`` in [0, 1] -> five maps ``f_i [B, channels[i], H/2^(i+1), W/2^(i+1)]``."""
@@ -76,7 +77,7 @@ class ResnetEncoder(nn.Module):
         f1 = self.layer1(self.maxpool(f0))
         f2 = self.layer2(f1)
         f3 = self.layer3(f2)
-        f4 = self.layer4(f3)
+        f4 = self.layer4(f3.contiguous() if self.coarse_nchw else f3)
         return [f0, f1, f2, f3, f4]
 
 

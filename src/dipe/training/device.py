@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import torch
 
 from dipe.config import TrainerConfig
+from dipe.models.coarse_conv import COARSE_MAP_PIXELS, coarse_stage_pixels
 from dipe.system import cpu_flags, cpu_isa, cpu_name, usable_cores
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "device_settings",
     "pick_precision",
     "resolve_channels_last",
+    "resolve_coarse_conv",
     "resolve_device",
     "resolve_precision",
 ]
@@ -171,6 +173,7 @@ class CpuLayout:
         native_bf16: bfloat16 runs natively (AMX or AVX-512 BF16): ``bf16-mixed`` is the fast precision;
             elsewhere oneDNN emulates it, slower than float32.
         channels_last: NHWC activations (``trainer.channels_last``).
+        coarse_conv: the encoders' last stage as NCHW matrix products on small maps (``trainer.coarse_conv``).
     """
 
     cpu: str
@@ -178,6 +181,7 @@ class CpuLayout:
     threads: int
     native_bf16: bool
     channels_last: bool
+    coarse_conv: bool = False
 
     def summary(self, precision: str, auto: bool = False) -> str:
         """The run summary's line; ``auto``: the memory format was chosen here (``channels_last: auto``)."""
@@ -187,9 +191,10 @@ class CpuLayout:
             "native bf16" if self.native_bf16 else f"no native bf16 on {self.isa}: bf16-mixed would be emulated, slower"
         )
         hint = "" if precision == fast else f"; the fast precision here is {fast} (trainer.precision)"
+        coarse = ", encoder stage 4 as NCHW im2col (trainer.coarse_conv)" if self.coarse_conv else ""
         return (
             f"cpu: {self.cpu} ({self.isa}), {self.threads} threads (trainer.cpu_threads), "
-            f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last{auto}), "
+            f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last{auto}){coarse}, "
             f"precision {precision} [{why}{hint}]"
         )
 
@@ -209,6 +214,17 @@ def resolve_channels_last(setting: bool | str, isa: str, height: int, width: int
     if accelerator != "cpu" or isa in ("AMX", "AVX-512 BF16", "AVX-512"):
         return True
     return height * width <= AVX2_CHANNELS_LAST_MAX_PIXELS
+
+
+def resolve_coarse_conv(setting: str, isa: str, height: int, width: int, accelerator: str = "cpu") -> bool:
+    """``trainer.coarse_conv``: ``im2col``/``native`` are kept; ``auto`` is im2col on a CPU without AVX-512 or
+    AMX when the encoders' stride-32 map has at most :data:`COARSE_MAP_PIXELS`
+    pixels. Measured on AVX2 only (the demo's step 0.85 -> 0.75 s, BENCHMARKS.md); the Xeon keeps oneDNN's."""
+    if setting != "auto":
+        return setting == "im2col"
+    if accelerator != "cpu" or isa in ("AMX", "AVX-512 BF16", "AVX-512"):
+        return False
+    return coarse_stage_pixels(height, width) <= COARSE_MAP_PIXELS
 
 
 LOADER_WORKERS = 4  # data.num_workers: auto anywhere but a CPU run on 2 cores or fewer
@@ -245,6 +261,7 @@ def cpu_layout(
         threads=threads,
         native_bf16=bool(NATIVE_BF16_FLAGS & flags),
         channels_last=resolve_channels_last(trainer.channels_last, isa, *size),
+        coarse_conv=resolve_coarse_conv(trainer.coarse_conv, isa, *size),
     )
 
 

@@ -20,6 +20,7 @@ from dipe.config import RunConfig, config_from_dict, config_to_dict
 from dipe.data.sample import Batch
 from dipe.evaluation.metrics import DEPTH_METRICS
 from dipe.geometry import disp_to_depth
+from dipe.models.coarse_conv import use_coarse_conv
 from dipe.models.factory import build_networks
 from dipe.objective import ObjectiveConfig, dipe_objective
 from dipe.training.step import StepOutput, compute_losses
@@ -139,7 +140,11 @@ class DiPEModule(L.LightningModule):
     """Depth and pose networks trained with the DiPE objective."""
 
     def __init__(
-        self, config: RunConfig | dict[str, Any], pretrained: str | None = None, channels_last: bool | None = None
+        self,
+        config: RunConfig | dict[str, Any],
+        pretrained: str | None = None,
+        channels_last: bool | None = None,
+        coarse_conv: bool | None = None,
     ) -> None:
         super().__init__()
         self.config = config if isinstance(config, RunConfig) else config_from_dict(config)
@@ -150,15 +155,21 @@ class DiPEModule(L.LightningModule):
                 net.validate = False
         self.objective_fn = dipe_objective
         t = self.config.trainer
-        if channels_last is None:  # not decided by the caller (dipe.training.run): decide for this CPU
+        if channels_last is None or coarse_conv is None:  # not decided by the caller (dipe.training.run)
             from dipe.system import cpu_isa
-            from dipe.training.device import resolve_channels_last
+            from dipe.training.device import resolve_channels_last, resolve_coarse_conv
 
-            d = self.config.data
-            channels_last = resolve_channels_last(t.channels_last, cpu_isa(), d.height, d.width)
+            d, isa = self.config.data, cpu_isa()
+            if channels_last is None:
+                channels_last = resolve_channels_last(t.channels_last, isa, d.height, d.width)
+            if coarse_conv is None:
+                coarse_conv = resolve_coarse_conv(t.coarse_conv, isa, d.height, d.width)
         if channels_last:
             self.depth_net.to(memory_format=torch.channels_last)
             self.pose_net.to(memory_format=torch.channels_last)
+        if coarse_conv:  # after the memory format: the last stage goes back to NCHW
+            for net in (self.depth_net, self.pose_net):
+                use_coarse_conv(net.encoder)
         if t.compile in ("objective", "all"):
             # Fuses the loss's elementwise chains (SSIM, warping, masks): one graph per scale shape.
             self.objective_fn = torch.compile(dipe_objective, dynamic=False)

@@ -101,6 +101,7 @@ def train(
         cuda_capability,
         device_settings,
         resolve_channels_last,
+        resolve_coarse_conv,
         resolve_loader_workers,
     )
     from dipe.training.module import DiPEModule, collapse_message
@@ -125,10 +126,11 @@ def train(
     channels_last = (
         layout.channels_last if layout is not None else resolve_channels_last(t.channels_last, "", *size, "gpu")
     )
+    coarse_conv = layout.coarse_conv if layout is not None else resolve_coarse_conv(t.coarse_conv, "", *size, "gpu")
     cores = usable_cores()
     loader_workers = resolve_loader_workers(config.data.num_workers, accelerator, cores)
     L.seed_everything(t.seed, workers=True, verbose=False)
-    module = DiPEModule(config, channels_last=channels_last)
+    module = DiPEModule(config, channels_last=channels_last, coarse_conv=coarse_conv)
     if config.model.init_from and ckpt_path is None:  # a new run from another run's weights (fresh optimiser)
         from dipe.training.init_from import init_from_checkpoint
 
