@@ -133,6 +133,7 @@ def test_coarse_conv_auto_is_im2col_on_avx2_at_small_sizes_only():
 
     demo = cpu_layout(TrainerConfig(), flags=AVX2, cores=2, size=(64, 160))
     assert demo.coarse_conv and "encoder stage 4 as NCHW im2col (trainer.coarse_conv)" in demo.summary("32")
+    assert "(trainer.coarse_conv: auto for AVX2)" in demo.summary("32", coarse_auto=True)
     assert not cpu_layout(TrainerConfig(), flags=AMX, cores=2, size=(64, 160)).coarse_conv
     forced = cpu_layout(TrainerConfig(coarse_conv="native"), flags=AVX2, cores=2, size=(64, 160))
     assert not forced.coarse_conv and "im2col" not in forced.summary("32")

@@ -443,6 +443,55 @@ def test_stop_headline_by_hand():
     assert stop_headline(_outcome(stop_reason="steps", global_step=400), None, 400) is None
 
 
+def test_demo_headline_adds_the_collapse_warning_by_hand():
+    """A collapsed depth network (disparity spread 1e-26, docs/results_demo.md) is named in the headline,
+    after a cap's sentence; a healthy spread, or no validation (NaN), adds nothing."""
+    from dipe.apps.pipeline.demo_report import demo_headline, stop_headline
+
+    done = {"stop_reason": "steps", "global_step": 400}
+    collapsed = demo_headline(_outcome(**done, disp_spread=1e-26), None, 400)
+    assert collapsed.startswith("The depth network predicts one constant depth (disparity spread 1.0e-26 over")
+    assert "at step 400)" in collapsed and "--optim.warmup_steps 100" in collapsed
+    assert demo_headline(_outcome(**done, disp_spread=0.1), None, 400) is None
+    assert demo_headline(_outcome(**done), None, 400) is None  # NaN: no validation ran
+    capped = demo_headline(_outcome(disp_spread=1e-26), 0.2, 400)
+    assert capped.startswith(stop_headline(_outcome(), 0.2, 400) + " The depth network predicts one constant")
+    nothing = _outcome(global_step=0, seconds_per_step=float("nan"), first_step_s=float("nan"), disp_spread=1e-26)
+    assert demo_headline(nothing, 0.01, 400) == stop_headline(nothing, 0.01, 400)
+
+
+def test_a_collapsed_network_is_named_in_the_report_headline_and_the_last_line(demo_run, tmp_path, monkeypatch):
+    """Every disparity head saturated (as in the seed-3 collapse): the run's report says so at its top, the
+    console's last line too, and a rerun that reuses the finished run keeps saying it."""
+    import contextlib
+    import io
+
+    import dipe.training.module as module_mod
+
+    real = module_mod.build_networks
+
+    def saturated(*args, **kwargs):
+        depth_net, pose_net = real(*args, **kwargs)
+        for head in depth_net.decoder.heads:
+            torch.nn.init.zeros_(head[1].weight)
+            torch.nn.init.constant_(head[1].bias, -60.0)
+        return depth_net, pose_net
+
+    monkeypatch.setattr(module_mod, "build_networks", saturated)
+    argv = ["demo", "--preset", "tiny", "--steps", "2", "--out", str(tmp_path / "out"), "--data",
+            str(demo_run.out / "data"), "--no-progress", "--eval-max-images", "2"]
+    for _ in range(2):  # trained, then reused from its finished-run marker
+        stdout = io.StringIO()
+        with contextlib.redirect_stdout(stdout):
+            assert main(argv) == 0
+        last = stdout.getvalue().strip().splitlines()[-1]
+        assert last.startswith("dipe demo: The depth network predicts one constant depth"), last
+        md = (tmp_path / "out" / "report.md").read_text().splitlines()
+        assert md[2].startswith("**The depth network predicts one constant depth"), md[2]
+        assert json.loads((tmp_path / "out" / "metrics.json").read_text())["headline"] in md[2]
+    assert "reusing the finished run" in stdout.getvalue()
+
+
 @pytest.fixture(scope="module")
 def capped_run(demo_run, tmp_path_factory):
     """``dipe demo --preset tiny --steps 400 --minutes 0.2`` on the fixture's benchmark: the cap stops it."""

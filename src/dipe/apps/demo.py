@@ -37,10 +37,10 @@ from dipe.apps.pipeline.checks import check_cap, check_steps, check_writable_fol
 from dipe.apps.pipeline.data import prepare_data
 from dipe.apps.pipeline.demo_report import (
     build_report,
+    demo_headline,
     depth_table,
     diagnostics_section,
     no_step_report,
-    stop_headline,
     write_figures,
 )
 from dipe.apps.pipeline.diagnostics import (
@@ -201,7 +201,7 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
         "device": device,
         "data_generated": generated,
     }
-    headline = stop_headline(training, options.minutes, config.trainer.max_steps)
+    headline = demo_headline(training, options.minutes, config.trainer.max_steps)
     if training.global_step == 0:  # the cap left nothing to evaluate: say so, in a complete report
         printer("[3/5] evaluation: skipped, no training step finished within the time cap")
         printer("[4/5] mask diagnostics: skipped, likewise")

@@ -183,15 +183,17 @@ class CpuLayout:
     channels_last: bool
     coarse_conv: bool = False
 
-    def summary(self, precision: str, auto: bool = False) -> str:
-        """The run summary's line; ``auto``: the memory format was chosen here (``channels_last: auto``)."""
+    def summary(self, precision: str, auto: bool = False, coarse_auto: bool = False) -> str:
+        """The run summary's line; ``auto``/``coarse_auto``: the memory format / the last stage's convolution
+        was chosen here (``channels_last: auto``, ``coarse_conv: auto``)."""
         auto = f": auto for {self.isa}" if auto else ""
         fast = "bf16-mixed" if self.native_bf16 else "32"
         why = (
             "native bf16" if self.native_bf16 else f"no native bf16 on {self.isa}: bf16-mixed would be emulated, slower"
         )
         hint = "" if precision == fast else f"; the fast precision here is {fast} (trainer.precision)"
-        coarse = ", encoder stage 4 as NCHW im2col (trainer.coarse_conv)" if self.coarse_conv else ""
+        coarse_why = f": auto for {self.isa}" if coarse_auto else ""
+        coarse = f", encoder stage 4 as NCHW im2col (trainer.coarse_conv{coarse_why})" if self.coarse_conv else ""
         return (
             f"cpu: {self.cpu} ({self.isa}), {self.threads} threads (trainer.cpu_threads), "
             f"{'channels_last' if self.channels_last else 'NCHW'} (trainer.channels_last{auto}){coarse}, "

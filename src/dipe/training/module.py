@@ -99,12 +99,12 @@ def disparity_spread(disp: Tensor) -> Tensor:
 
 
 def collapse_message(spread: float, step: int) -> str | None:
-    """The console's warning when the last validation's mean :func:`disparity_spread` is below
-    :data:`COLLAPSED_SPREAD`; None for a network whose depth varies."""
+    """The warning (console and report headline) when the last validation's mean :func:`disparity_spread`
+    is below :data:`COLLAPSED_SPREAD`; None for a network whose depth varies."""
     if not spread < COLLAPSED_SPREAD:  # NaN (no validation) is not a collapse
         return None
     return (
-        f"warning: the depth network predicts one constant depth (disparity spread {spread:.1e} over the "
+        f"The depth network predicts one constant depth (disparity spread {spread:.1e} over the "
         f"validation images at step {step}): its sigmoid saturated and the result is meaningless. From scratch "
         "at a high learning rate this happens in the first steps; a linear warm-up prevents it "
         "(--optim.warmup_steps 100, docs/results_demo.md), or lower --optim.lr."

@@ -229,7 +229,8 @@ def train(
             f"strategy {t.strategy}, precision {settings.precision}" + (", deterministic" if t.deterministic else "")
         )
         if layout is not None:
-            printer(f"  {layout.summary(settings.precision, auto=t.channels_last == 'auto')}")
+            auto = {"auto": t.channels_last == "auto", "coarse_auto": t.coarse_conv == "auto"}
+            printer(f"  {layout.summary(settings.precision, **auto)}")
         for note in settings.notes:
             printer(f"  note: {note}")
         if t.compile == "all" and trainer.world_size > 1:
@@ -291,7 +292,7 @@ def train(
         printer(f"  {result.stop_message()}")
     collapsed = collapse_message(metrics.get("val/disp_spread", math.nan), trainer.global_step)
     if trainer.is_global_zero and collapsed:
-        printer(f"  {collapsed}")
+        printer(f"  warning: {collapsed}")
     return result
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "diagnostics_section",
     "no_step_report",
     "pose_table",
+    "demo_headline",
     "stop_headline",
     "write_figures",
 ]
@@ -53,6 +54,17 @@ def stop_headline(training: Any, minutes: float | None, steps: int) -> str | Non
         f"Stopped by the time cap at step {training.global_step} of {planned} ({cap}): the result is "
         f"under-trained; {full}. Run without --minutes to train all {planned} steps."
     )
+
+
+def demo_headline(training: Any, minutes: float | None, steps: int) -> str | None:
+    """The report's first sentence(s) and the console's last line: :func:`stop_headline`, then the warning
+    of a depth network that collapsed to one constant depth (its numbers mean nothing); None for neither."""
+    from dipe.training.module import collapse_message  # Lightning: imported when a report is made
+
+    parts = [stop_headline(training, minutes, steps)]
+    if training.global_step > 0:
+        parts.append(collapse_message(getattr(training, "disp_spread", float("nan")), training.global_step))
+    return " ".join(p for p in parts if p) or None
 
 
 def depth_table(evaluation: Any, label: str = "DiPE (this run)") -> Any:

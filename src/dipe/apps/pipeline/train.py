@@ -37,6 +37,9 @@ class TrainingOutcome(StopRecord):
     wall_s: float  # of this call (0 when a finished run was reused)
     status: str  # "trained", "resumed", "reused"
     pretrained: str = "scratch"
+    # The last validation's disparity spread (dipe.training.module.disparity_spread; NaN: no validation):
+    # below COLLAPSED_SPREAD the network predicts one constant depth, and the report's headline says so.
+    disp_spread: float = math.nan
 
 
 def settings_fingerprint(config: Any) -> str:
@@ -97,6 +100,7 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
             seconds_per_step=math.nan if spd is None else float(spd),
             time_cap_s=info.get("time_cap_s"),
             first_step_s=math.nan if first is None else float(first),
+            disp_spread=math.nan if info.get("disp_spread") is None else float(info["disp_spread"]),
         )
     resume = None
     if same and last.is_file():
@@ -125,6 +129,7 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
         seconds_per_step=result.seconds_per_step,
         time_cap_s=result.time_cap_s,
         first_step_s=result.first_step_s,
+        disp_spread=float(result.metrics.get("val/disp_spread", math.nan)),
     )
     if result.global_step == 0:
         return outcome  # nothing trained: no marker, and nothing for the caller to evaluate
@@ -144,6 +149,7 @@ def train_stage(config: Any, printer: Printer = print) -> TrainingOutcome:
                 "seconds_per_step": result.seconds_per_step if math.isfinite(result.seconds_per_step) else None,
                 "time_cap_s": result.time_cap_s,
                 "first_step_s": result.first_step_s if math.isfinite(result.first_step_s) else None,
+                "disp_spread": outcome.disp_spread if math.isfinite(outcome.disp_spread) else None,
             }
         )
         + "\n",
