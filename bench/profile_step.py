@@ -1,7 +1,7 @@
 """Profile one training step with torch.profiler and print the top operators by self CPU time.
 
     python bench/profile_step.py [--size 640x192] [--batch 4] [--precision 32|bf16-mixed] [--mode weighted]
-                                 [--no-channels-last] [--rows 20]
+                                 [--no-channels-last] [--coarse-conv native|im2col] [--rows 20]
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from dipe.data.sample import Batch
 from dipe.models import DepthNet, PoseNet
+from dipe.models.coarse_conv import use_coarse_conv
 from dipe.objective import ObjectiveConfig
 from dipe.training.step import compute_losses
 
@@ -25,6 +26,7 @@ def main() -> int:
     p.add_argument("--precision", default="32", choices=["32", "bf16-mixed"])
     p.add_argument("--mode", default="weighted")
     p.add_argument("--no-channels-last", action="store_true")
+    p.add_argument("--coarse-conv", default="native", choices=["native", "im2col"], help="trainer.coarse_conv")
     p.add_argument("--rows", type=int, default=20)
     args = p.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
@@ -34,6 +36,9 @@ def main() -> int:
     if not args.no_channels_last:
         depth_net.to(memory_format=torch.channels_last)
         pose_net.to(memory_format=torch.channels_last)
+    if args.coarse_conv == "im2col":  # as the trainer: after the memory format
+        for net in (depth_net, pose_net):
+            use_coarse_conv(net.encoder)
     opt = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=1e-4, fused=True)  # as optim.fused
     B = args.batch
     frames = torch.nn.functional.interpolate(

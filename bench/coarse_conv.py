@@ -1,0 +1,65 @@
+"""The training step with the encoders' last stage by oneDNN against NCHW matrix products, in one process.
+
+Both set-ups (``trainer.coarse_conv: native`` and ``im2col``) are built side by side from the same seed and
+stepped in turn, a few steps each per round, so that a machine whose speed drifts within minutes affects
+both alike. Prints the medians, the minima and the ratio, with the CPU.
+
+    python bench/coarse_conv.py [--size 160x64] [--batch 8] [--rounds 12] [--steps 3] [--nchw]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import train_step  # noqa: E402  (the bench's own case builder: the same networks, batch and step)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--rounds", type=int, default=12)
+    p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
+    p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+    p.add_argument("--first", default="native", choices=["native", "im2col"], help="which set-up steps first")
+    args = p.parse_args(argv)
+
+    from dipe.objective import ObjectiveConfig
+
+    cfg = ObjectiveConfig(multiscale="weighted", outlier_mask=True)
+    order = [args.first, "im2col" if args.first == "native" else "native"]
+    steps = {}
+    for name in order:
+        case_args = argparse.Namespace(
+            device="cpu", size=args.size, batch=args.batch, pose_mode="pairs", channels_last=not args.nchw,
+            adam="fused", compile="off", precision="32", coarse_conv=name,
+        )
+        steps[name] = train_step.make_step(train_step.build_case(case_args), cfg)
+        for _ in range(2):  # warm-up
+            float(steps[name]())
+    times: dict[str, list[float]] = {name: [] for name in order}
+    for _ in range(args.rounds):
+        for name in order:
+            for _ in range(args.steps):
+                t0 = time.perf_counter()
+                float(steps[name]())
+                times[name].append(time.perf_counter() - t0)
+    med = {name: statistics.median(t) for name, t in times.items()}
+    layout = "NCHW" if args.nchw else "channels_last"
+    print(f"{train_step.machine()}; {args.size} batch {args.batch}, fp32, {layout}, "
+          f"{args.rounds} rounds of {args.steps} steps each, {order[0]} first\n")
+    print("| trainer.coarse_conv | s/step (median) | min s | speed-up (medians) |")
+    print("|---|---|---|---|")
+    for name in order:
+        print(f"| {name} | {med[name]:.3f} | {min(times[name]):.3f} | {med['native'] / med[name]:.2f}x |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
