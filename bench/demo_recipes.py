@@ -39,6 +39,9 @@ CANDIDATES: dict[str, list[str]] = {
     # the recipe in the other memory format: other kernels, so other float rounding, as on another CPU kind;
     # how far does the same seed land from itself when only the rounding changes?
     "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
+    # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
+    # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
+    "pairs_b8_w100_pose2": [*_WARMUP, "--model.pose_downsample", "2"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

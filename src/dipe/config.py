@@ -93,6 +93,9 @@ class ModelConfig:
     # error); "if-available": local or cached weights, else scratch; "scratch"; or a path (dipe.models.weights)
     pretrained: str = "auto"
     pose_mode: str = "pairs"  # "pairs" or "all" (all frames in one pass, odometry 3-/5-frame)
+    # The pose network sees its frames average-pooled by this factor (1: full resolution, the paper's). Its
+    # encoder was half of the demo step's convolutions; 2 makes that part 4x cheaper (docs/results_demo.md).
+    pose_downsample: int = 1
     # A dipe checkpoint whose network weights start the run, with a fresh optimiser, schedule and step
     # counter (fine-tuning, warm-started ablations); empty: ImageNet or scratch per ``pretrained``.
     init_from: str = ""
@@ -582,6 +585,8 @@ def validate_config(config: RunConfig) -> None:
 
     if m.pose_mode not in POSE_MODES:
         raise ValueError(f"config key 'model.pose_mode': {m.pose_mode!r} is not one of {POSE_MODES}")
+    if isinstance(m.pose_downsample, bool) or not isinstance(m.pose_downsample, int) or m.pose_downsample < 1:
+        raise ValueError(f"config key 'model.pose_downsample' must be an integer >= 1, got {m.pose_downsample!r}")
     from dipe.models.weights import is_pretrained_value
 
     if not is_pretrained_value(m.pretrained):

@@ -28,5 +28,6 @@ def build_networks(config: RunConfig, pretrained: str | None = None) -> tuple[to
         num_frames=len(config.data.offsets),
         num_layers=config.model.pose_num_layers,
         pretrained=weights,
+        input_downsample=config.model.pose_downsample,
     )
     return depth_net, pose_net

@@ -43,7 +43,8 @@ def _card(config: RunConfig, metrics: Mapping[str, Any] | None, source: str, not
         "",
         "## Model",
         f"- depth: ResNet-{m.num_layers} encoder + U-Net decoder, {config.objective.num_scales} disparity scales",
-        f"- pose: ResNet-{m.pose_num_layers} encoder, mode {m.pose_mode!r}, frames {list(d.offsets)}",
+        f"- pose: ResNet-{m.pose_num_layers} encoder, mode {m.pose_mode!r}, frames {list(d.offsets)}"
+        + (f", frames average-pooled by {m.pose_downsample}" if m.pose_downsample > 1 else ""),
         f"- input size: {d.width}x{d.height}; depth range "
         f"{config.objective.min_depth:g}..{config.objective.max_depth:g} (sigmoid disparity bounds)",
         "",

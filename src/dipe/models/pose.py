@@ -76,6 +76,8 @@ class PoseNet(nn.Module):
             kernel is repeated per stacked image and divided by their number.
         validate: check inputs (shapes, offsets, finiteness); ``net.validate = False`` skips the
             finiteness check's device sync in a training loop.
+        input_downsample: frames are average-pooled by this factor before the encoder (1: none, the
+            paper's; ``model.pose_downsample``). Motion is a global quantity; 2 makes the encoder 4x cheaper.
     """
 
     def __init__(
@@ -85,10 +87,14 @@ class PoseNet(nn.Module):
         num_layers: int = 18,
         pretrained: bool | str | os.PathLike | None = "auto",
         validate: bool = True,
+        input_downsample: int = 1,
     ) -> None:
         super().__init__()
         if mode not in POSE_MODES:
             raise ValueError(f"pose mode must be one of {POSE_MODES}, got {mode!r}")
+        if isinstance(input_downsample, bool) or not isinstance(input_downsample, int) or input_downsample < 1:
+            raise ValueError(f"input_downsample must be an integer >= 1, got {input_downsample!r}")
+        self.input_downsample = input_downsample
         if num_frames < 2:
             raise ValueError(f"num_frames must be >= 2 (a target and a source), got {num_frames}")
         self.mode = mode
@@ -114,6 +120,9 @@ class PoseNet(nn.Module):
         No inversion and no reordering: in ``"pairs"`` mode this is the motion from the earlier to the
         later frame of the pair.
         """
+        f = self.input_downsample
+        if f > 1:  # ceil_mode: a last partial window is averaged over the pixels it has
+            stacked = torch.nn.functional.avg_pool2d(stacked, f, ceil_mode=True, count_include_pad=False)
         return self.decoder(self.encoder(stacked)[-1])
 
     def forward(self, frames: Tensor, offsets: tuple[int, ...]) -> PoseOutput:
