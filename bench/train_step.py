@@ -46,7 +46,10 @@ def build_case(args: argparse.Namespace) -> dict:
     width, height = (int(v) for v in args.size.split("x"))
     B = args.batch
     depth_net = DepthNet(num_layers=18, pretrained=None).to(device)
-    pose_net = PoseNet(mode=args.pose_mode, num_frames=3, num_layers=18, pretrained=None).to(device)
+    pose_net = PoseNet(
+        mode=args.pose_mode, num_frames=3, num_layers=18, pretrained=None,
+        input_downsample=getattr(args, "pose_downsample", 1),
+    ).to(device)
     for net in (depth_net, pose_net):
         if hasattr(net, "validate"):
             net.validate = False
@@ -144,6 +147,7 @@ def run_case(args: argparse.Namespace) -> dict:
         "adam": args.adam,
         "pose_mode": args.pose_mode,
         "coarse_conv": args.coarse_conv,
+        "pose_downsample": args.pose_downsample,
         "s_per_step": med,
         "samples_per_s": B / med,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -201,6 +205,7 @@ def main() -> int:
         "stage as NCHW matrix products on small maps), e.g. native,im2col to time old against new",
     )
     p.add_argument("--rounds", type=int, default=1, help="repeat the whole grid, alternating its cases")
+    p.add_argument("--pose-downsample", type=int, default=1, help="model.pose_downsample (1: the paper's)")
     p.add_argument("--device", default="cuda" if _cuda() else "cpu")
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--steps", type=int, default=5)
@@ -255,9 +260,8 @@ def main() -> int:
         if args.channels_last:
             cmd.append("--channels-last")
         cmd += ["--compile", args.compile, "--malloc", args.malloc, "--adam", args.adam]
-        cmd += ["--coarse-conv", coarse, "--pose-mode", args.pose_mode] + (
-            ["--recompute"] if args.recompute else []
-        )
+        cmd += ["--coarse-conv", coarse, "--pose-mode", args.pose_mode, "--pose-downsample", str(args.pose_downsample)]
+        cmd += ["--recompute"] if args.recompute else []
         out = subprocess.run(cmd, capture_output=True, text=True)
         if out.returncode != 0:
             print(out.stderr, file=sys.stderr)
@@ -302,6 +306,7 @@ def _format_row(r: dict) -> str:
         + (" adam:loop" if r.get("adam") == "loop" else "")
         + (" pose:all" if r.get("pose_mode") == "all" else "")
         + (" coarse:im2col" if r.get("coarse_conv") == "im2col" else "")
+        + (f" pose/{r['pose_downsample']}" if r.get("pose_downsample", 1) > 1 else "")
         + (" recompute" if r.get("recompute") else ""),
         r["mode"],
         "on" if r["outlier"] else "off",
