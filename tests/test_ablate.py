@@ -216,6 +216,11 @@ def test_variants_are_read_from_the_packaged_yaml(tmp_path, monkeypatch):
     config = run_settings(AblationOptions(out=tmp_path / "o", steps=7), data, "cpu", edited, 3, tmp_path / "run")
     assert config.objective.multiscale == "weighted" and config.objective.outlier_upper == 0.9
     assert config.trainer.max_steps == 7 and config.trainer.seed == 3 and config.trainer.devices == 1
+    # the demo pools the pose network's frames; the study keeps the paper's full-resolution pose input,
+    # unless asked
+    assert config.model.pose_downsample == 1
+    asked = AblationOptions(out=tmp_path / "o", steps=7, overrides={"model.pose_downsample": 2})
+    assert run_settings(asked, data, "cpu", edited, 3, tmp_path / "run").model.pose_downsample == 2
 
 
 @pytest.mark.parametrize("text,message", [("", "no seed"), (" , ", "no seed"), ("0,1,0", "twice"),
@@ -508,6 +513,9 @@ def test_init_bad_inputs_are_one_clear_error_before_any_training(ablation, tmp_p
         (["--init", str(garbage)], "not a readable checkpoint"),
         (["--init", str(ckpt), "--model.num_layers", "34"], "model.num_layers: checkpoint 18, run 34"),
         (["--init", str(ckpt), "--model.pose_mode", "all"], "model.pose_mode: checkpoint 'pairs', run 'all'"),
+        # a demo checkpoint (pose on pooled frames) into the study (full resolution): the same weights' shapes
+        (["--init", str(ckpt), "--model.pose_downsample", "2"],
+         "model.pose_downsample: checkpoint 1, run 2 (pass --model.pose_downsample 1"),
     ]
     for extra, message in cases:
         out = tmp_path / "out"

@@ -27,6 +27,12 @@ model:
   pose_num_layers: 18
   pretrained: if-available
   pose_mode: pairs
+  # The pose network sees the frames average-pooled 2x2 (80x32), the only departure from the paper's networks:
+  # its encoder was half of the step's convolutions, and the step ran 1.4x faster (BENCHMARKS.md). Over four
+  # paired seeds the test AbsRel was 0.176 +- 0.024 against 0.174 +- 0.020 at full resolution (per seed
+  # +0.039, -0.001, +0.007, -0.037: no measurable cost; docs/results_demo.md). `dipe ablate` keeps 1, the
+  # paper's, so that its study stays the one docs/results.md measured; --model.pose_downsample 1 here too.
+  pose_downsample: 2
 optim:
   lr: 5.0e-4
   milestones: [10000]
@@ -39,10 +45,11 @@ trainer:
   # The recipe: the demo trains exactly this many steps, in float32 on every CPU, so every machine trains the
   # same recipe (the clock only caps it when --minutes is given). A run repeats exactly on one machine; on
   # another CPU kind the float rounding differs and moves the result about as far as another seed does
-  # (0.182 +- 0.035 test AbsRel over four seeds; the same seed in another memory format 0.177 against
-  # 0.227: docs/results_demo.md). 500 steps: 10-12 minutes of training on a 2-core AMD EPYC (Zen 3, AVX2,
-  # 1.2-1.4 s per step with loading), 6 on the 2-core Xeon (AMX, 0.66 s per fp32 step); docs/results_demo.md
-  # has the learning curves and seeds it was chosen from.
+  # (test AbsRel 0.174 +- 0.020 over four seeds with the encoders' last stage as matrix products, the AVX2
+  # default since 2026-12-18, and 0.182 +- 0.035 with oneDNN's; the same seed in another memory format 0.177
+  # against 0.227: docs/results_demo.md). 500 steps: 6-8 minutes of training on a 2-core AMD EPYC (Zen 3,
+  # AVX2, 0.72-0.94 s per step with loading), 6 on the 2-core Xeon (AMX, 0.66 s per fp32 step);
+  # docs/results_demo.md has the learning curves and seeds it was chosen from.
   max_steps: 500
   max_epochs: 10000  # the steps decide, not the epochs
   devices: 1

@@ -59,6 +59,12 @@ def check_init_checkpoint(config: Any, module_state: dict[str, torch.Tensor] | N
         for s, k in ARCHITECTURE_KEYS
         if saved.get(s, {}).get(k) != ours[s].get(k)
     ]
+    pooled = saved.get("model", {}).get("pose_downsample", 1)  # checkpoints from before the key: 1
+    if pooled != config.model.pose_downsample:  # the same weights, but trained on other input scales
+        differ.append(
+            f"model.pose_downsample: checkpoint {pooled!r}, run {config.model.pose_downsample!r} "
+            f"(pass --model.pose_downsample {pooled} to continue with the input the pose network learnt on)"
+        )
     if config.model.pose_mode == "all" and len(saved.get("data", {}).get("offsets", ())) != len(config.data.offsets):
         differ.append(
             f"data.offsets: checkpoint {saved.get('data', {}).get('offsets')}, run {list(config.data.offsets)} "

@@ -35,6 +35,9 @@ def run_settings(options: Any, data_root: Path, device: str, variant: Variant, s
     }
     name = f"ablate_{variant.name}"
     if options.config is None:
+        # The demo's recipe pools the pose network's frames (demo.yaml); the study keeps the paper's full-resolution
+        # pose input, as docs/results.md measured it. A --model.pose_downsample override still wins.
+        study = {"model.pose_downsample": 1}
         return demo_config(
             data_root,
             run_dir,
@@ -43,7 +46,7 @@ def run_settings(options: Any, data_root: Path, device: str, variant: Variant, s
             seed,
             options.steps,
             options.progress,
-            {**options.overrides, **fixed, **variant.overrides()},
+            {**study, **options.overrides, **fixed, **variant.overrides()},
             name=name,
             preset=options.preset,
         )
