@@ -243,6 +243,7 @@ def test_demo_report_is_self_contained_and_complete(demo_run):
     md = (demo_run.out / "report.md").read_text()
     assert "| **DiPE (this run): all** |" in md
     assert "from scratch" in md or "ImageNet" in md
+    assert "the pose network sees the frames average-pooled 2x2 (model.pose_downsample" in md  # its one departure
     assert "AbsRel" in demo_run.result.table_markdown
 
 

@@ -330,7 +330,14 @@ def build_report(
             "How this run was made",
             [
                 Table(["stage", "wall time (s)"], [[k.replace("_s", ""), v] for k, v in timings.items()], digits=1),
-                f"Networks: depth and pose ResNet-{config.model.num_layers}, {pretrained}. Objective: DiPE "
+                f"Networks: depth and pose ResNet-{config.model.num_layers}, {pretrained}"
+                + (
+                    f"; the pose network sees the frames average-pooled {config.model.pose_downsample}x"
+                    f"{config.model.pose_downsample} (model.pose_downsample; the paper: full resolution)"
+                    if config.model.pose_downsample > 1
+                    else ""
+                )
+                + ". Objective: DiPE "
                 f"(outlier mask l={config.objective.outlier_lower:g}, u={config.objective.outlier_upper:g}; weighted "
                 f"multi-scale f={config.objective.scale_factor:g})"
                 + (
