@@ -31,3 +31,21 @@ def shared_data(*parts: str) -> Path:
 @pytest.fixture
 def shared() -> callable:
     return shared_data
+
+
+@pytest.fixture
+def collapsed_depth(monkeypatch) -> None:
+    """Every network the trainer builds has its disparity heads saturated at 0 (sigmoid of -60): the
+    constant-depth collapse of docs/results_demo.md, forced, for the tests of its warning."""
+    import dipe.training.module as module_mod
+
+    real = module_mod.build_networks
+
+    def saturated(*args, **kwargs):
+        depth_net, pose_net = real(*args, **kwargs)
+        for head in depth_net.decoder.heads:
+            torch.nn.init.zeros_(head[1].weight)
+            torch.nn.init.constant_(head[1].bias, -60.0)
+        return depth_net, pose_net
+
+    monkeypatch.setattr(module_mod, "build_networks", saturated)

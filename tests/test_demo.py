@@ -462,24 +462,12 @@ def test_demo_headline_adds_the_collapse_warning_by_hand():
     assert demo_headline(nothing, 0.01, 400) == stop_headline(nothing, 0.01, 400)
 
 
-def test_a_collapsed_network_is_named_in_the_report_headline_and_the_last_line(demo_run, tmp_path, monkeypatch):
+def test_a_collapsed_network_is_named_in_the_report_headline_and_the_last_line(demo_run, tmp_path, collapsed_depth):
     """Every disparity head saturated (as in the seed-3 collapse): the run's report says so at its top, the
     console's last line too, and a rerun that reuses the finished run keeps saying it."""
     import contextlib
     import io
 
-    import dipe.training.module as module_mod
-
-    real = module_mod.build_networks
-
-    def saturated(*args, **kwargs):
-        depth_net, pose_net = real(*args, **kwargs)
-        for head in depth_net.decoder.heads:
-            torch.nn.init.zeros_(head[1].weight)
-            torch.nn.init.constant_(head[1].bias, -60.0)
-        return depth_net, pose_net
-
-    monkeypatch.setattr(module_mod, "build_networks", saturated)
     argv = ["demo", "--preset", "tiny", "--steps", "2", "--out", str(tmp_path / "out"), "--data",
             str(demo_run.out / "data"), "--no-progress", "--eval-max-images", "2"]
     for _ in range(2):  # trained, then reused from its finished-run marker

@@ -325,19 +325,7 @@ def test_disparity_spread_and_the_collapse_warning_by_hand():
     assert collapse_message(0.1, 40) is None and collapse_message(float("nan"), 40) is None
 
 
-def test_a_collapsed_depth_network_is_reported_at_the_end_of_the_run(data_root, tmp_path, monkeypatch, trained):
-    import dipe.training.module as module_mod
-
-    real = module_mod.build_networks
-
-    def saturated(*args, **kwargs):  # every disparity head's sigmoid at 0, as the collapse of docs/results_demo.md
-        depth_net, pose_net = real(*args, **kwargs)
-        for head in depth_net.decoder.heads:
-            torch.nn.init.zeros_(head[1].weight)
-            torch.nn.init.constant_(head[1].bias, -60.0)
-        return depth_net, pose_net
-
-    monkeypatch.setattr(module_mod, "build_networks", saturated)
+def test_a_collapsed_depth_network_is_reported_at_the_end_of_the_run(data_root, tmp_path, collapsed_depth, trained):
     extra = {"log.tensorboard": False, "trainer.max_epochs": 1}
     cfg = load_config(None, tiny_overrides(data_root, tmp_path / "run", **extra))
     lines: list[str] = []
