@@ -22,8 +22,11 @@ from pathlib import Path
 
 # Each names the warm-up explicitly: configs/demo.yaml gained ``optim.warmup_steps: 100`` on 2026-12-18, after
 # the first three candidates were run without one, so a folder keeps its meaning whatever the yaml says now.
-_NO_WARMUP = ["--optim.warmup_steps", "0"]
-_WARMUP = ["--optim.warmup_steps", "100"]
+# Each candidate names what demo.yaml has changed since it was first run, so that its folders keep their
+# meaning: the warm-up (demo.yaml since session 7) and the pose network's input (pooled since session 9).
+_PAPER_POSE = ["--model.pose_downsample", "1"]
+_NO_WARMUP = [*_PAPER_POSE, "--optim.warmup_steps", "0"]
+_WARMUP = [*_PAPER_POSE, "--optim.warmup_steps", "100"]
 CANDIDATES: dict[str, list[str]] = {
     "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
     "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
@@ -41,7 +44,7 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
     # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
     # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
-    "pairs_b8_w100_pose2": [*_WARMUP, "--model.pose_downsample", "2"],
+    "pairs_b8_w100_pose2": ["--optim.warmup_steps", "100", "--model.pose_downsample", "2"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
