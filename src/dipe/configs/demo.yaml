@@ -28,9 +28,9 @@ model:
   pretrained: if-available
   pose_mode: pairs
   # The pose network sees the frames average-pooled 2x2 (80x32), the only departure from the paper's networks:
-  # its encoder was half of the step's convolutions, and the step ran 1.4x faster (BENCHMARKS.md). Over four
-  # paired seeds the test AbsRel was 0.176 +- 0.024 against 0.174 +- 0.020 at full resolution (per seed
-  # +0.039, -0.001, +0.007, -0.037: no measurable cost; docs/results_demo.md). `dipe ablate` keeps 1, the
+  # its encoder was half of the step's convolutions, and the step ran 1.4x faster (BENCHMARKS.md). Over five
+  # paired seeds the test AbsRel was 0.177 +- 0.021 against 0.176 +- 0.018 at full resolution (per seed
+  # +0.039, -0.001, +0.007, -0.037, -0.002: no measurable cost; docs/results_demo.md). `dipe ablate` keeps 1, the
   # paper's, so that its study stays the one docs/results.md measured; --model.pose_downsample 1 here too.
   pose_downsample: 2
 optim:

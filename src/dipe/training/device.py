@@ -205,6 +205,7 @@ class CpuLayout:
 # 1.22 s channels_last against 1.32-1.36 s NCHW, at 320x96 batch 8 3.28 against 3.07 s, at 640x192 batch 4
 # 8.51 against 7.25 s (AMD EPYC Zen 3, fp32, BENCHMARKS.md). Below this many pixels per image: NHWC.
 AVX2_CHANNELS_LAST_MAX_PIXELS = 160 * 96
+AVX512_ISAS = ("AMX", "AVX-512 BF16", "AVX-512")  # dipe.system.cpu_isa's names for the Xeon-class CPUs
 
 
 def resolve_channels_last(setting: bool | str, isa: str, height: int, width: int, accelerator: str = "cpu") -> bool:
@@ -213,7 +214,7 @@ def resolve_channels_last(setting: bool | str, isa: str, height: int, width: int
     :data:`AVX2_CHANNELS_LAST_MAX_PIXELS` pixels."""
     if isinstance(setting, bool):
         return setting
-    if accelerator != "cpu" or isa in ("AMX", "AVX-512 BF16", "AVX-512"):
+    if accelerator != "cpu" or isa in AVX512_ISAS:
         return True
     return height * width <= AVX2_CHANNELS_LAST_MAX_PIXELS
 
@@ -224,7 +225,7 @@ def resolve_coarse_conv(setting: str, isa: str, height: int, width: int, acceler
     pixels. Measured on AVX2 only (the demo's step 0.85 -> 0.75 s, BENCHMARKS.md); the Xeon keeps oneDNN's."""
     if setting != "auto":
         return setting == "im2col"
-    if accelerator != "cpu" or isa in ("AMX", "AVX-512 BF16", "AVX-512"):
+    if accelerator != "cpu" or isa in AVX512_ISAS:
         return False
     return coarse_stage_pixels(height, width) <= COARSE_MAP_PIXELS
 

@@ -63,7 +63,7 @@ def demo_headline(training: Any, minutes: float | None, steps: int) -> str | Non
 
     parts = [stop_headline(training, minutes, steps)]
     if training.global_step > 0:
-        parts.append(collapse_message(getattr(training, "disp_spread", float("nan")), training.global_step))
+        parts.append(collapse_message(training.disp_spread, training.global_step))
     return " ".join(p for p in parts if p) or None
 
 
