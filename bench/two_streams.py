@@ -1,0 +1,141 @@
+"""The training step with both networks on two threads against two single-thread streams, in one process.
+
+On 2 cores the networks run with intra-op parallelism at about 78% efficiency (BENCHMARKS.md). The
+alternative measured here: the depth network on one core and the pose network on the other, each a
+single-thread stream, forward and backward; the objective between them keeps both threads. The
+backward is split at the networks' outputs (``torch.autograd.grad`` of the loss with respect to the
+disparities and the poses, then one ``backward`` per network, each in its own thread), so the weights'
+gradients are the same sums as the ordinary step's, up to the single-thread kernels' summation order.
+
+Both set-ups are stepped in turn on the same case, so a machine whose speed drifts affects both alike.
+Prints the medians, the minima, the ratio and the largest gradient difference, with the CPU.
+
+    python bench/two_streams.py [--size 160x64] [--batch 8] [--rounds 8] [--steps 3] [--pose-downsample 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import train_step  # noqa: E402  (the bench's own case builder: the same networks, batch and step)
+
+
+def _single_thread_pool():
+    """Two worker threads, each set to one intra-op thread (OpenMP's thread count is per calling thread)."""
+    import threading
+
+    import torch
+
+    main_threads = torch.get_num_threads()
+    pool = ThreadPoolExecutor(2, initializer=torch.set_num_threads, initargs=(1,))
+    barrier = threading.Barrier(2)
+
+    def count():
+        barrier.wait()  # both workers at once, so each reports itself
+        return threading.get_ident(), torch.get_num_threads()
+
+    seen = [f.result() for f in [pool.submit(count) for _ in range(2)]]
+    if len({ident for ident, _ in seen}) != 2 or any(n != 1 for _, n in seen):
+        raise RuntimeError(f"worker threads did not each keep one intra-op thread: {seen}")
+    if torch.get_num_threads() != main_threads:
+        raise RuntimeError(f"the main thread lost its intra-op threads: {main_threads} -> {torch.get_num_threads()}")
+    torch.set_num_threads(main_threads)  # the workers also wrote torch's global default, which new threads read
+    return pool
+
+
+def make_two_stream_step(case: dict, cfg, pool):
+    import torch
+
+    from dipe.objective import image_pyramid
+
+    batch, depth_net, pose_net, opt = case["batch"], case["depth_net"], case["pose_net"], case["opt"]
+    frames = batch.network_frames
+    target = frames[:, batch.target_index]
+
+    def step():
+        fd = pool.submit(depth_net, target)
+        fp = pool.submit(pose_net, frames, batch.offsets)
+        disps, pose = fd.result(), fp.result()
+        T = pose.T_target_to_source
+        pyramid = image_pyramid(batch.frames, cfg.num_scales)
+        objective = case["objective_fn"](pyramid, batch.offsets, disps, T, batch.K_norm, cfg)
+        opt.zero_grad(set_to_none=True)
+        grads = torch.autograd.grad(objective.loss, [*disps, T])
+        bd = pool.submit(torch.autograd.backward, disps, grads[:-1])
+        bp = pool.submit(torch.autograd.backward, [T], [grads[-1]])
+        bd.result(), bp.result()
+        opt.step()
+        return objective.loss.detach()
+
+    return step
+
+
+def _grads(case: dict) -> list:
+    return [p.grad.clone() for p in case["opt"].param_groups[0]["params"]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--rounds", type=int, default=8)
+    p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
+    p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+    p.add_argument("--coarse-conv", default="im2col", choices=["native", "im2col"])
+    p.add_argument("--pose-downsample", type=int, default=1)
+    args = p.parse_args(argv)
+
+
+    from dipe.objective import ObjectiveConfig
+
+    cfg = ObjectiveConfig(multiscale="weighted", outlier_mask=True)
+    case_args = argparse.Namespace(
+        device="cpu", size=args.size, batch=args.batch, pose_mode="pairs", channels_last=not args.nchw,
+        adam="fused", compile="off", precision="32", coarse_conv=args.coarse_conv,
+        pose_downsample=args.pose_downsample,
+    )
+    pool = _single_thread_pool()
+    cases = {"two threads": train_step.build_case(case_args), "two streams": train_step.build_case(case_args)}
+    steps = {
+        "two threads": train_step.make_step(cases["two threads"], cfg),
+        "two streams": make_two_stream_step(cases["two streams"], cfg, pool),
+    }
+    # The same weights and batch: the first step's gradients must agree up to summation order.
+    losses = {name: float(step()) for name, step in steps.items()}
+    diffs = [
+        float((a - b).abs().max() / b.abs().max().clamp_min(1e-30))
+        for a, b in zip(_grads(cases["two streams"]), _grads(cases["two threads"]), strict=True)
+    ]
+    for step in steps.values():
+        float(step())  # second warm-up step
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(args.rounds):
+        for name, step in steps.items():
+            for _ in range(args.steps):
+                t0 = time.perf_counter()
+                float(step())
+                times[name].append(time.perf_counter() - t0)
+    med = {name: statistics.median(t) for name, t in times.items()}
+    layout = "NCHW" if args.nchw else "channels_last"
+    print(f"{train_step.machine()} (main thread); {args.size} batch {args.batch}, fp32, {layout}, "
+          f"coarse_conv {args.coarse_conv}, pose_downsample {args.pose_downsample}, "
+          f"{args.rounds} rounds of {args.steps} steps each")
+    print(f"first-step loss {losses['two threads']:.7f} / {losses['two streams']:.7f}; largest gradient "
+          f"difference relative to its tensor's largest entry: {max(diffs):.1e}\n")
+    print("| set-up | s/step (median) | min s | speed-up (medians) |")
+    print("|---|---|---|---|")
+    for name in steps:
+        print(f"| {name} | {med[name]:.3f} | {min(times[name]):.3f} | {med['two threads'] / med[name]:.2f}x |")
+    pool.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
