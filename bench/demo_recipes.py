@@ -45,6 +45,8 @@ CANDIDATES: dict[str, list[str]] = {
     # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
     # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
     "pairs_b8_w100_pose2": ["--optim.warmup_steps", "100", "--model.pose_downsample", "2"],
+    # pooled 4x4 (40x16): a quarter of pose2's pose convolutions again; the pose encoder's last stage is 2x1 there
+    "pairs_b8_w100_pose4": ["--optim.warmup_steps", "100", "--model.pose_downsample", "4"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

@@ -1,7 +1,8 @@
 # The training set-up of `dipe demo` (and of `dipe ablate` without --config), read by
-# dipe.apps.pipeline.presets. Chosen by measurement on a 2-core Xeon (docs/results_demo.md): batch 8,
-# a higher learning rate than the paper's (the encoder starts from scratch and the budget is minutes),
-# no learning-rate decay inside the budget, one checkpoint per epoch, one device (a multi-GPU host
+# dipe.apps.pipeline.presets. Chosen by measurement, first on a 2-core Xeon (AMX) and since 2026-12-17 on a
+# 2-core AMD EPYC (AVX2), over several seeds (docs/results_demo.md): batch 8,
+# a higher learning rate than the paper's (the encoder starts from scratch and the recipe is minutes long),
+# no learning-rate decay within its steps, one checkpoint per epoch, one device (a multi-GPU host
 # must not start one process per GPU for a demo).
 #
 # Set by the command, not here: data.root (the benchmark), data.height/width (half the benchmark's
@@ -28,10 +29,11 @@ model:
   pretrained: if-available
   pose_mode: pairs
   # The pose network sees the frames average-pooled 2x2 (80x32), the only departure from the paper's networks:
-  # its encoder was half of the step's convolutions, and the step ran 1.4x faster (BENCHMARKS.md). Over five
-  # paired seeds the test AbsRel was 0.177 +- 0.021 against 0.176 +- 0.018 at full resolution (per seed
-  # +0.039, -0.001, +0.007, -0.037, -0.002: no measurable cost; docs/results_demo.md). `dipe ablate` keeps 1, the
-  # paper's, so that its study stays the one docs/results.md measured; --model.pose_downsample 1 here too.
+  # its encoder was half of the step's convolutions, and the step ran 1.4x faster (BENCHMARKS.md). Over six
+  # paired seeds the test AbsRel was 0.178 +- 0.019 against 0.173 +- 0.018 at full resolution (per seed
+  # +0.039, -0.001, +0.007, -0.037, -0.002, +0.023: +0.005 +- 0.026, inside the seeds' spread;
+  # docs/results_demo.md). `dipe ablate` keeps 1, the paper's, so that its study stays the one docs/results.md
+  # measured; --model.pose_downsample 1 here too.
   pose_downsample: 2
 optim:
   lr: 5.0e-4
