@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -22,11 +21,7 @@ import train_step  # noqa: E402  (the bench's own case builder: the same network
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--rounds", type=int, default=12)
-    p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
-    p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+    train_step.add_in_process_arguments(p, rounds=12)
     p.add_argument("--first", default="native", choices=["native", "im2col"], help="which set-up steps first")
     args = p.parse_args(argv)
 
@@ -41,15 +36,7 @@ def main(argv: list[str] | None = None) -> int:
             adam="fused", compile="off", precision="32", coarse_conv=name,
         )
         steps[name] = train_step.make_step(train_step.build_case(case_args), cfg)
-        for _ in range(2):  # warm-up
-            float(steps[name]())
-    times: dict[str, list[float]] = {name: [] for name in order}
-    for _ in range(args.rounds):
-        for name in order:
-            for _ in range(args.steps):
-                t0 = time.perf_counter()
-                float(steps[name]())
-                times[name].append(time.perf_counter() - t0)
+    times = train_step.alternate(steps, args.rounds, args.steps)
     med = {name: statistics.median(t) for name, t in times.items()}
     layout = "NCHW" if args.nchw else "channels_last"
     print(f"{train_step.machine()}; {args.size} batch {args.batch}, fp32, {layout}, "

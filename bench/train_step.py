@@ -177,6 +177,31 @@ def _sgemm_gflops() -> float:
     return 2 * 4096**3 / statistics.median(times) / 1e9
 
 
+def add_in_process_arguments(p: argparse.ArgumentParser, rounds: int) -> None:
+    """The options of the in-process comparisons (bench/coarse_conv.py, bench/two_streams.py)."""
+    p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--rounds", type=int, default=rounds)
+    p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
+    p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+
+
+def alternate(steps: dict, rounds: int, per_round: int, warmup: int = 2) -> dict[str, list[float]]:
+    """Seconds of each set-up's steps, the set-ups stepped in turn (``per_round`` steps each, ``rounds`` times)
+    after ``warmup`` steps each, so that a machine whose speed drifts within minutes affects all alike."""
+    for step in steps.values():
+        for _ in range(warmup):
+            float(step())
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(rounds):
+        for name, step in steps.items():
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                float(step())
+                times[name].append(time.perf_counter() - t0)
+    return times
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", default="640x192:4,320x96:8", help="WxH:batch, comma-separated")

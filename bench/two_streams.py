@@ -8,7 +8,7 @@ disparities and the poses, then one ``backward`` per network, each in its own th
 gradients are the same sums as the ordinary step's, up to the single-thread kernels' summation order.
 
 Both set-ups are stepped in turn on the same case, so a machine whose speed drifts affects both alike.
-Prints the medians, the minima, the ratio and the largest gradient difference, with the CPU.
+Prints the medians, the minima, the ratio and the relative gradient difference, with the CPU.
 
     python bench/two_streams.py [--size 160x64] [--batch 8] [--rounds 8] [--steps 3] [--pose-downsample 1]
 """
@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -83,11 +82,7 @@ def _grads(case: dict) -> list:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--rounds", type=int, default=8)
-    p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
-    p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+    train_step.add_in_process_arguments(p, rounds=8)
     p.add_argument("--coarse-conv", default="im2col", choices=["native", "im2col"])
     p.add_argument("--pose-downsample", type=int, default=1)
     args = p.parse_args(argv)
@@ -109,26 +104,16 @@ def main(argv: list[str] | None = None) -> int:
     }
     # The same weights and batch: the first step's gradients must agree up to summation order.
     losses = {name: float(step()) for name, step in steps.items()}
-    diffs = [
-        float((a - b).abs().max() / b.abs().max().clamp_min(1e-30))
-        for a, b in zip(_grads(cases["two streams"]), _grads(cases["two threads"]), strict=True)
-    ]
-    for step in steps.values():
-        float(step())  # second warm-up step
-    times: dict[str, list[float]] = {name: [] for name in steps}
-    for _ in range(args.rounds):
-        for name, step in steps.items():
-            for _ in range(args.steps):
-                t0 = time.perf_counter()
-                float(step())
-                times[name].append(time.perf_counter() - t0)
+    pairs = list(zip(_grads(cases["two streams"]), _grads(cases["two threads"]), strict=True))
+    diff = sum(float((a - b).norm() ** 2) for a, b in pairs) ** 0.5 / sum(float(b.norm() ** 2) for _, b in pairs) ** 0.5
+    times = train_step.alternate(steps, args.rounds, args.steps, warmup=1)  # the first step was above
     med = {name: statistics.median(t) for name, t in times.items()}
     layout = "NCHW" if args.nchw else "channels_last"
     print(f"{train_step.machine()} (main thread); {args.size} batch {args.batch}, fp32, {layout}, "
           f"coarse_conv {args.coarse_conv}, pose_downsample {args.pose_downsample}, "
           f"{args.rounds} rounds of {args.steps} steps each")
-    print(f"first-step loss {losses['two threads']:.7f} / {losses['two streams']:.7f}; largest gradient "
-          f"difference relative to its tensor's largest entry: {max(diffs):.1e}\n")
+    print(f"first-step loss {losses['two threads']:.7f} / {losses['two streams']:.7f}; gradient difference "
+          f"(norm over all weights, relative): {diff:.1e}, one- against two-thread kernels' rounding\n")
     print("| set-up | s/step (median) | min s | speed-up (medians) |")
     print("|---|---|---|---|")
     for name in steps:

@@ -1,4 +1,5 @@
-"""bench/two_streams.py: the split backward (one network per worker thread) computes the ordinary step's gradients."""
+"""The in-process bench comparisons: bench/two_streams.py's split backward (one network per worker thread) computes
+the ordinary step's gradients, and bench/ab_step.py builds and times the two set-ups it is given."""
 
 from __future__ import annotations
 
@@ -67,6 +68,22 @@ def test_bench_script_names_the_cpu_and_both_set_ups(capsys):
     assert _load("two_streams").main(["--size", "64x64", "--batch", "1", "--rounds", "1", "--steps", "1"]) == 0
     assert torch.get_num_threads() == before  # the workers' one thread did not leak into the main thread
     out = capsys.readouterr().out
-    assert f"({cpu_isa()})" in out and "64x64 batch 1" in out and "largest gradient difference" in out
+    assert f"({cpu_isa()})" in out and "64x64 batch 1" in out
+    assert "gradient difference (norm over all weights, relative)" in out
     rows = [line for line in out.splitlines() if line.startswith(("| two threads", "| two streams"))]
     assert len(rows) == 2 and rows[0].endswith("| 1.00x |")
+
+
+def test_ab_step_parses_settings_and_times_both(capsys):
+    ab_step = _load("ab_step")
+    setup = ab_step.parse_setup("pose_downsample=4,coarse_conv=native")
+    assert setup == {"pose_downsample": 4, "coarse_conv": "native"}
+    for bad in ("pose_downsample", "lr=1e-3"):
+        with pytest.raises(argparse.ArgumentTypeError, match="key=value"):
+            ab_step.parse_setup(bad)
+    argv = ["--size", "64x64", "--batch", "1", "--rounds", "1", "--steps", "1", "--b", "pose_downsample=2"]
+    assert ab_step.main(argv) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith(("| a:", "| b:"))]
+    assert rows[0].startswith("| a: defaults |") and rows[0].endswith("| 1.00x |")
+    assert rows[1].startswith("| b: pose_downsample=2 |")

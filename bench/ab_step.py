@@ -1,0 +1,73 @@
+"""Two set-ups of the training step, built side by side in one process and stepped in turn.
+
+For changes of 5-15%, which separate processes on a machine whose speed drifts within minutes cannot
+resolve (BENCHMARKS.md). Each set-up is the bench's case (bench/train_step.py: scratch ResNet-18 networks,
+a fixed batch, fp32) with a few of its settings changed:
+
+    python bench/ab_step.py --a pose_downsample=2 --b pose_downsample=4
+    python bench/ab_step.py --a coarse_conv=native --b coarse_conv=im2col --nchw
+
+Settings: coarse_conv (native|im2col, default im2col), pose_downsample (default 1), pose_mode (pairs|all),
+adam (fused|loop). Prints the medians, the minima and the ratio, with the CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import train_step  # noqa: E402  (the bench's own case builder: the same networks, batch and step)
+
+SETTINGS = {"coarse_conv": str, "pose_downsample": int, "pose_mode": str, "adam": str}
+
+
+def parse_setup(text: str) -> dict:
+    """``key=value,key=value`` over :data:`SETTINGS`, with the value's type."""
+    setup = {}
+    for item in filter(None, text.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in SETTINGS:
+            raise argparse.ArgumentTypeError(f"{item!r}: expected key=value with key one of {sorted(SETTINGS)}")
+        setup[key] = SETTINGS[key](value)
+    return setup
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    train_step.add_in_process_arguments(p, rounds=10)
+    p.add_argument("--a", type=parse_setup, default={}, help="the first set-up's settings, key=value,...")
+    p.add_argument("--b", type=parse_setup, required=True, help="the second set-up's settings")
+    args = p.parse_args(argv)
+
+    from dipe.objective import ObjectiveConfig
+
+    cfg = ObjectiveConfig(multiscale="weighted", outlier_mask=True)
+    base = {"coarse_conv": "im2col", "pose_downsample": 1, "pose_mode": "pairs", "adam": "fused"}
+    names = {"a": ",".join(f"{k}={v}" for k, v in args.a.items()) or "defaults",
+             "b": ",".join(f"{k}={v}" for k, v in args.b.items())}  # fmt: skip
+    steps = {}
+    for label, setup in (("a", args.a), ("b", args.b)):
+        case_args = argparse.Namespace(
+            device="cpu", size=args.size, batch=args.batch, channels_last=not args.nchw, compile="off",
+            precision="32", **{**base, **setup},
+        )
+        steps[label] = train_step.make_step(train_step.build_case(case_args), cfg)
+    times = train_step.alternate(steps, args.rounds, args.steps)
+    med = {label: statistics.median(t) for label, t in times.items()}
+    layout = "NCHW" if args.nchw else "channels_last"
+    print(f"{train_step.machine()}; {args.size} batch {args.batch}, fp32, {layout}, "
+          f"{args.rounds} rounds of {args.steps} steps each; otherwise {base}\n")
+    print("| set-up | s/step (median) | min s | speed-up over a (medians) |")
+    print("|---|---|---|---|")
+    for label in steps:
+        speed_up = med["a"] / med[label]
+        print(f"| {label}: {names[label]} | {med[label]:.3f} | {min(times[label]):.3f} | {speed_up:.2f}x |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
