@@ -1,14 +1,15 @@
 """What ``dipe predict --backend auto`` weighs: the one-off ONNX export against the per-frame saving.
 
-Per network size: the export with its check (seconds), and ms per frame at batch 8 for PyTorch eager and ONNX
-Runtime (median of 5 calls after one warm-up), scratch ResNet-18 weights. The saving per pixel-frame and the
-export time give ``EXPORT_PIXEL_FRAMES`` in ``dipe.apps.predict.backend``.
+Per network size: the export with its check (seconds), and ms per frame at batch 8 (``--batch``) for PyTorch
+eager and ONNX Runtime (median of 5 calls after one warm-up), scratch ResNet-18 weights. The saving per
+pixel-frame and the export time give ``EXPORT_PIXEL_FRAMES`` in ``dipe.apps.predict.backend``.
 
-    python bench/predict_backend.py
+    python bench/predict_backend.py [--sizes 160x64,320x96,640x192] [--batch 8]
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import sys
 import tempfile
@@ -20,7 +21,14 @@ if str(ROOT / "src") not in sys.path:
     sys.path.insert(0, str(ROOT / "src"))
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", default="160x64,320x96,640x192", help="WIDTHxHEIGHT, comma-separated")
+    p.add_argument("--batch", type=int, default=8)
+    args = p.parse_args(argv)
+    sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",")]
+    B = args.batch
+
     import torch
 
     from dipe.apps.export import OnnxDepthEstimator, export_depth
@@ -34,7 +42,7 @@ def main() -> int:
           "| pays from frames |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
     torch.manual_seed(0)
-    for width, height in ((160, 64), (320, 96), (640, 192)):
+    for width, height in sizes:
         config = RunConfig()
         config.data.width, config.data.height = width, height
         eager = DepthEstimator(DepthNet(num_layers=18, pretrained=None, validate=False), config, device="cpu")
@@ -42,7 +50,7 @@ def main() -> int:
             start = time.perf_counter()
             onnx = OnnxDepthEstimator(export_depth(eager, "onnx", Path(folder) / "depth.onnx").depth)
             export_s = time.perf_counter() - start
-        x = torch.rand(8, 3, height, width)
+        x = torch.rand(B, 3, height, width)
         ms = {}
         for name, model in (("eager", eager), ("onnx", onnx)):
             model.predict_batch(x)
@@ -51,7 +59,7 @@ def main() -> int:
                 start = time.perf_counter()
                 model.predict_batch(x)
                 times.append(time.perf_counter() - start)
-            ms[name] = 1000 * statistics.median(times) / 8
+            ms[name] = 1000 * statistics.median(times) / B
         saving_us = 1000 * (ms["eager"] - ms["onnx"]) / (width * height)
         pays = export_s / max(1e-9, (ms["eager"] - ms["onnx"]) / 1000)
         print(f"| {width}x{height} | {export_s:.2f} | {ms['eager']:.1f} | {ms['onnx']:.1f} | "
