@@ -14,7 +14,6 @@ adam (fused|loop). Prints the medians, the minima and the ratio, with the CPU.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
@@ -57,15 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         steps[label] = train_step.make_step(train_step.build_case(case_args), cfg)
     times = train_step.alternate(steps, args.rounds, args.steps)
-    med = {label: statistics.median(t) for label, t in times.items()}
-    layout = "NCHW" if args.nchw else "channels_last"
-    print(f"{train_step.machine()}; {args.size} batch {args.batch}, fp32, {layout}, "
-          f"{args.rounds} rounds of {args.steps} steps each; otherwise {base}\n")
-    print("| set-up | s/step (median) | min s | speed-up over a (medians) |")
-    print("|---|---|---|---|")
-    for label in steps:
-        speed_up = med["a"] / med[label]
-        print(f"| {label}: {names[label]} | {med[label]:.3f} | {min(times[label]):.3f} | {speed_up:.2f}x |")
+    labels = {label: f"{label}: {name}" for label, name in names.items()}
+    train_step.print_comparison(args, times, "set-up", "a", note=f"; otherwise {base}", labels=labels)
     return 0
 
 

@@ -10,7 +10,6 @@ both alike. Prints the medians, the minima and the ratio, with the CPU.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
@@ -37,14 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         steps[name] = train_step.make_step(train_step.build_case(case_args), cfg)
     times = train_step.alternate(steps, args.rounds, args.steps)
-    med = {name: statistics.median(t) for name, t in times.items()}
-    layout = "NCHW" if args.nchw else "channels_last"
-    print(f"{train_step.machine()}; {args.size} batch {args.batch}, fp32, {layout}, "
-          f"{args.rounds} rounds of {args.steps} steps each, {order[0]} first\n")
-    print("| trainer.coarse_conv | s/step (median) | min s | speed-up (medians) |")
-    print("|---|---|---|---|")
-    for name in order:
-        print(f"| {name} | {med[name]:.3f} | {min(times[name]):.3f} | {med['native'] / med[name]:.2f}x |")
+    train_step.print_comparison(args, times, "trainer.coarse_conv", "native", note=f", {order[0]} first")
     return 0
 
 

@@ -202,6 +202,21 @@ def alternate(steps: dict, rounds: int, per_round: int, warmup: int = 2) -> dict
     return times
 
 
+def print_comparison(args: argparse.Namespace, times: dict, first_column: str, baseline: str, note: str = "",
+                     labels: dict | None = None) -> None:
+    """The in-process scripts' table: the CPU and set-up, then each set-up's median and minimum seconds per
+    step and its speed-up over ``baseline`` (by the medians)."""
+    med = {name: statistics.median(t) for name, t in times.items()}
+    layout = "NCHW" if args.nchw else "channels_last"
+    print(f"{machine()}; {args.size} batch {args.batch}, fp32, {layout}, "
+          f"{args.rounds} rounds of {args.steps} steps each{note}\n")  # fmt: skip
+    print(f"| {first_column} | s/step (median) | min s | speed-up over {baseline} (medians) |")
+    print("|---|---|---|---|")
+    for name, t in times.items():
+        label = (labels or {}).get(name, name)
+        print(f"| {label} | {med[name]:.3f} | {min(t):.3f} | {med[baseline] / med[name]:.2f}x |")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", default="640x192:4,320x96:8", help="WxH:batch, comma-separated")

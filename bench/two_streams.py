@@ -16,7 +16,6 @@ Prints the medians, the minima, the ratio and the relative gradient difference, 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -107,17 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     pairs = list(zip(_grads(cases["two streams"]), _grads(cases["two threads"]), strict=True))
     diff = sum(float((a - b).norm() ** 2) for a, b in pairs) ** 0.5 / sum(float(b.norm() ** 2) for _, b in pairs) ** 0.5
     times = train_step.alternate(steps, args.rounds, args.steps, warmup=1)  # the first step was above
-    med = {name: statistics.median(t) for name, t in times.items()}
-    layout = "NCHW" if args.nchw else "channels_last"
-    print(f"{train_step.machine()} (main thread); {args.size} batch {args.batch}, fp32, {layout}, "
-          f"coarse_conv {args.coarse_conv}, pose_downsample {args.pose_downsample}, "
-          f"{args.rounds} rounds of {args.steps} steps each")
-    print(f"first-step loss {losses['two threads']:.7f} / {losses['two streams']:.7f}; gradient difference "
-          f"(norm over all weights, relative): {diff:.1e}, one- against two-thread kernels' rounding\n")
-    print("| set-up | s/step (median) | min s | speed-up (medians) |")
-    print("|---|---|---|---|")
-    for name in steps:
-        print(f"| {name} | {med[name]:.3f} | {min(times[name]):.3f} | {med['two threads'] / med[name]:.2f}x |")
+    note = f", coarse_conv {args.coarse_conv}, pose_downsample {args.pose_downsample}; main thread"
+    train_step.print_comparison(args, times, "set-up", "two threads", note=note)
+    print(f"\nfirst-step loss {losses['two threads']:.7f} / {losses['two streams']:.7f}; gradient difference "
+          f"(norm over all weights, relative): {diff:.1e}, one- against two-thread kernels' rounding")
     pool.shutdown()
     return 0
 
