@@ -45,19 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     from dipe.objective import ObjectiveConfig
 
     cfg = ObjectiveConfig(multiscale="weighted", outlier_mask=True)
-    base = {"coarse_conv": "im2col", "pose_downsample": 1, "pose_mode": "pairs", "adam": "fused"}
-    names = {"a": ",".join(f"{k}={v}" for k, v in args.a.items()) or "defaults",
-             "b": ",".join(f"{k}={v}" for k, v in args.b.items())}  # fmt: skip
-    steps = {}
-    for label, setup in (("a", args.a), ("b", args.b)):
-        case_args = argparse.Namespace(
-            device="cpu", size=args.size, batch=args.batch, channels_last=not args.nchw, compile="off",
-            precision="32", **{**base, **setup},
-        )
-        steps[label] = train_step.make_step(train_step.build_case(case_args), cfg)
+    labels = {"a": "a: " + (",".join(f"{k}={v}" for k, v in args.a.items()) or "defaults"),
+              "b": "b: " + ",".join(f"{k}={v}" for k, v in args.b.items())}  # fmt: skip
+    steps = {label: train_step.make_step(train_step.in_process_case(args, **setup), cfg)
+             for label, setup in (("a", args.a), ("b", args.b))}  # fmt: skip
     times = train_step.alternate(steps, args.rounds, args.steps)
-    labels = {label: f"{label}: {name}" for label, name in names.items()}
-    train_step.print_comparison(args, times, "set-up", "a", note=f"; otherwise {base}", labels=labels)
+    note = f"; otherwise {train_step.IN_PROCESS_DEFAULTS}"
+    train_step.print_comparison(args, times, "set-up", "a", note=note, labels=labels)
     return 0
 
 

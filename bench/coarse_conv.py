@@ -30,11 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     order = [args.first, "im2col" if args.first == "native" else "native"]
     steps = {}
     for name in order:
-        case_args = argparse.Namespace(
-            device="cpu", size=args.size, batch=args.batch, pose_mode="pairs", channels_last=not args.nchw,
-            adam="fused", compile="off", precision="32", coarse_conv=name,
-        )
-        steps[name] = train_step.make_step(train_step.build_case(case_args), cfg)
+        steps[name] = train_step.make_step(train_step.in_process_case(args, coarse_conv=name), cfg)
     times = train_step.alternate(steps, args.rounds, args.steps)
     train_step.print_comparison(args, times, "trainer.coarse_conv", "native", note=f", {order[0]} first")
     return 0

@@ -25,8 +25,9 @@ from pathlib import Path
 # Each candidate names what demo.yaml has changed since it was first run, so that its folders keep their
 # meaning: the warm-up (demo.yaml since session 7) and the pose network's input (pooled since session 9).
 _PAPER_POSE = ["--model.pose_downsample", "1"]
+_RECIPE_WARMUP = ["--optim.warmup_steps", "100"]
 _NO_WARMUP = [*_PAPER_POSE, "--optim.warmup_steps", "0"]
-_WARMUP = [*_PAPER_POSE, "--optim.warmup_steps", "100"]
+_WARMUP = [*_PAPER_POSE, *_RECIPE_WARMUP]
 CANDIDATES: dict[str, list[str]] = {
     "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
     "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
@@ -44,9 +45,9 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
     # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
     # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
-    "pairs_b8_w100_pose2": ["--optim.warmup_steps", "100", "--model.pose_downsample", "2"],
+    "pairs_b8_w100_pose2": [*_RECIPE_WARMUP, "--model.pose_downsample", "2"],
     # pooled 4x4 (40x16): a quarter of pose2's pose convolutions again; the pose encoder's last stage is 2x1 there
-    "pairs_b8_w100_pose4": ["--optim.warmup_steps", "100", "--model.pose_downsample", "4"],
+    "pairs_b8_w100_pose4": [*_RECIPE_WARMUP, "--model.pose_downsample", "4"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

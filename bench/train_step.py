@@ -178,12 +178,25 @@ def _sgemm_gflops() -> float:
 
 
 def add_in_process_arguments(p: argparse.ArgumentParser, rounds: int) -> None:
-    """The options of the in-process comparisons (bench/coarse_conv.py, bench/two_streams.py)."""
+    """The options of the in-process comparisons (bench/coarse_conv.py, bench/ab_step.py, bench/two_streams.py)."""
     p.add_argument("--size", default="160x64", help="WIDTHxHEIGHT")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--rounds", type=int, default=rounds)
     p.add_argument("--steps", type=int, default=3, help="steps of one set-up per round")
     p.add_argument("--nchw", action="store_true", help="NCHW networks (default: channels_last, as auto at 160x64)")
+
+
+IN_PROCESS_DEFAULTS = {"coarse_conv": "im2col", "pose_downsample": 1, "pose_mode": "pairs", "adam": "fused"}
+
+
+def in_process_case(args: argparse.Namespace, **settings) -> dict:
+    """:func:`build_case` for an in-process comparison: fp32 on the CPU at ``args.size``/``args.batch``, the
+    layout ``--nchw`` gives, :data:`IN_PROCESS_DEFAULTS` (the trainer's AVX2 choices at 160x64) with
+    ``settings`` over them."""
+    return build_case(argparse.Namespace(
+        device="cpu", size=args.size, batch=args.batch, channels_last=not args.nchw, compile="off", precision="32",
+        **{**IN_PROCESS_DEFAULTS, **settings},
+    ))  # fmt: skip
 
 
 def alternate(steps: dict, rounds: int, per_round: int, warmup: int = 2) -> dict[str, list[float]]:

@@ -86,17 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pose-downsample", type=int, default=1)
     args = p.parse_args(argv)
 
-
     from dipe.objective import ObjectiveConfig
 
     cfg = ObjectiveConfig(multiscale="weighted", outlier_mask=True)
-    case_args = argparse.Namespace(
-        device="cpu", size=args.size, batch=args.batch, pose_mode="pairs", channels_last=not args.nchw,
-        adam="fused", compile="off", precision="32", coarse_conv=args.coarse_conv,
-        pose_downsample=args.pose_downsample,
-    )
     pool = _single_thread_pool()
-    cases = {"two threads": train_step.build_case(case_args), "two streams": train_step.build_case(case_args)}
+    settings = {"coarse_conv": args.coarse_conv, "pose_downsample": args.pose_downsample}
+    cases = {name: train_step.in_process_case(args, **settings) for name in ("two threads", "two streams")}
     steps = {
         "two threads": train_step.make_step(cases["two threads"], cfg),
         "two streams": make_two_stream_step(cases["two streams"], cfg, pool),
