@@ -113,7 +113,7 @@ def test_the_loader_worker_count_does_not_change_training(tmp_path):
             expected = resolve_loader_workers("auto", "cpu")  # 0 on a 2-core machine like CI's
             assert f"; {expected} loader workers (data.num_workers: auto," in summary
         else:
-            assert "; 2 loader workers" in summary and "auto" not in summary
+            assert "; 2 loader workers;" in summary and "data.num_workers: auto" not in summary
     assert weights[0].keys() == weights[1].keys()
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 

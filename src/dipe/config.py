@@ -74,6 +74,10 @@ class DataConfig:
     # 2 usable cores, where they compete with the compute threads (the demo's step was 4-8% slower with one,
     # BENCHMARKS.md), else 4. Augmentation is keyed per sample, so the count never changes the result.
     num_workers: int | str = 4
+    # Hold the decoded, resized samples in memory after their first read: "auto"
+    # (dipe.training.data.resolve_memory_cache) when the loading runs in the training process and the split
+    # fits in min(2 GiB, RAM / 8); true/false force it. Bit for bit the same training either way.
+    memory_cache: bool | str = "auto"
     pin_memory: bool = True
     augment: bool = True
     jitter_prob: float = 0.5
@@ -570,6 +574,8 @@ def validate_config(config: RunConfig) -> None:
     workers = d.num_workers
     if (isinstance(workers, str) and workers != "auto") or (isinstance(workers, int) and workers < 0):
         raise ValueError(f"config key 'data.num_workers' must be an integer >= 0 or auto, got {d.num_workers!r}")
+    if not isinstance(d.memory_cache, bool) and d.memory_cache != "auto":
+        raise ValueError(f"config key 'data.memory_cache' must be true, false or auto, got {d.memory_cache!r}")
     for key in ("jitter_prob", "flip_prob"):
         if not 0.0 <= getattr(d, key) <= 1.0:
             raise ValueError(f"config key 'data.{key}' must be in [0, 1], got {getattr(d, key)}")

@@ -6,7 +6,7 @@ import os
 import platform
 from pathlib import Path
 
-__all__ = ["cpu_flags", "cpu_isa", "cpu_name", "describe_machine", "usable_cores"]
+__all__ = ["cpu_flags", "cpu_isa", "cpu_name", "describe_machine", "physical_memory_bytes", "usable_cores"]
 
 CPUINFO = Path("/proc/cpuinfo")
 
@@ -58,6 +58,14 @@ def usable_cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+def physical_memory_bytes() -> int | None:
+    """The machine's RAM in bytes (None where the platform does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def describe_machine() -> str:

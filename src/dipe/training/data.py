@@ -19,6 +19,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from dipe.config import RunConfig
 from dipe.data.augment import AugmentedDataset, DrawKey
+from dipe.data.memory_cache import MemoryCache, sample_nbytes
 from dipe.data.registry import build_dataset
 from dipe.data.sample import Batch, collate
 from dipe.training.device import resolve_loader_workers
@@ -27,11 +28,13 @@ __all__ = [
     "DiPEDataModule",
     "EpochSampler",
     "KeyedDataset",
+    "MemoryCachePlan",
     "RunDatasets",
     "build_datasets",
     "check_training_data",
     "fixed_subset",
     "prepare_data_config",
+    "resolve_memory_cache",
     "write_split",
     "shard_for_validation",
 ]
@@ -164,6 +167,41 @@ def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
     return RunDatasets(train=train, val=val)
 
 
+MEMORY_CACHE_AUTO_BYTES = 2 * 2**30  # data.memory_cache: auto holds at most this (and RAM / 8)
+
+
+@dataclass(frozen=True)
+class MemoryCachePlan:
+    """Whether the run holds its samples in memory, the estimate it decided from, and why (for the summary)."""
+
+    on: bool
+    estimated_bytes: int
+    why: str
+
+
+def resolve_memory_cache(
+    setting: bool | str, datasets: RunDatasets, loader_workers: int, ram_bytes: int | None = None
+) -> MemoryCachePlan:
+    """``data.memory_cache``: true/false are kept; ``auto`` holds the samples when the loading runs in the
+    training process (no loader worker: each worker would hold a copy of its own, and workers hide the
+    reading anyway) and both splits fit in ``min(2 GiB, RAM / 8)``, estimated from the first training
+    sample. Reading the demo's samples was about 9% of its training time on a 2-core CPU (BENCHMARKS.md)."""
+    from dipe.system import physical_memory_bytes
+
+    n = len(datasets.train) + (len(datasets.val) if datasets.val is not None else 0)  # type: ignore[arg-type]
+    estimate = sample_nbytes(datasets.train[0]) * n if len(datasets.train) else 0  # type: ignore[arg-type]
+    size = f"{n} samples, about {estimate / 2**20:.0f} MiB"
+    if not isinstance(setting, str):
+        return MemoryCachePlan(bool(setting), estimate, f"data.memory_cache: {str(bool(setting)).lower()}; {size}")
+    ram = physical_memory_bytes() if ram_bytes is None else ram_bytes
+    budget = MEMORY_CACHE_AUTO_BYTES if ram is None else min(MEMORY_CACHE_AUTO_BYTES, ram // 8)
+    if loader_workers > 0:
+        return MemoryCachePlan(False, estimate, f"auto: off, {loader_workers} loader workers read in parallel")
+    if estimate > budget:
+        return MemoryCachePlan(False, estimate, f"auto: off, {size} > {budget / 2**20:.0f} MiB")
+    return MemoryCachePlan(True, estimate, f"auto: on, {size} <= {budget / 2**20:.0f} MiB, no loader worker")
+
+
 def prepare_data_config(config: RunConfig) -> list[str]:
     """Settle what the data keys leave open, in place, before the config is saved; returns what to print.
 
@@ -217,11 +255,21 @@ def write_split(datasets: RunDatasets, run_dir) -> None:
 class DiPEDataModule(L.LightningDataModule):
     """Loaders over prepared datasets: augmentation in the workers, pinned memory on GPUs."""
 
-    def __init__(self, config: RunConfig, datasets: RunDatasets, num_workers: int | None = None) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        datasets: RunDatasets,
+        num_workers: int | None = None,
+        memory_cache: bool = False,
+    ) -> None:
         """``num_workers``: the loader processes the run resolved ``data.num_workers`` to (None: resolved
-        here, for a CUDA run when CUDA is available)."""
+        here, for a CUDA run when CUDA is available). ``memory_cache``: hold both splits' samples in memory
+        after their first read (:class:`MemoryCache`; what ``data.memory_cache`` resolved to)."""
         super().__init__()
         self.config = config
+        if memory_cache:
+            val = MemoryCache(datasets.val) if datasets.val is not None else None
+            datasets = RunDatasets(train=MemoryCache(datasets.train), val=val)
         self.datasets = datasets
         if num_workers is None:
             accelerator = "cuda" if torch.cuda.is_available() else "cpu"

@@ -92,6 +92,7 @@ def train(
         build_datasets,
         check_training_data,
         prepare_data_config,
+        resolve_memory_cache,
         write_split,
     )
     from dipe.training.device import (
@@ -129,6 +130,7 @@ def train(
     coarse_conv = layout.coarse_conv if layout is not None else resolve_coarse_conv(t.coarse_conv, "", *size, "gpu")
     cores = usable_cores()
     loader_workers = resolve_loader_workers(config.data.num_workers, accelerator, cores)
+    memory_cache = resolve_memory_cache(config.data.memory_cache, datasets, loader_workers)
     L.seed_everything(t.seed, workers=True, verbose=False)
     module = DiPEModule(config, channels_last=channels_last, coarse_conv=coarse_conv)
     if config.model.init_from and ckpt_path is None:  # a new run from another run's weights (fresh optimiser)
@@ -249,6 +251,7 @@ def train(
             f"  batch: {per_process} per process, {per_process * trainer.world_size} in all; "
             f"{loader_workers} loader workers"
             + (f" (data.num_workers: auto, {cores} usable cores)" if config.data.num_workers == "auto" else "")
+            + f"; samples {'held in memory' if memory_cache.on else 'read each time'} ({memory_cache.why})"
         )
         source = module.pretrained_source
         if config.model.init_from:
@@ -273,7 +276,8 @@ def train(
         # A mid-epoch resume is exact: EpochSampler skips the batches this epoch already trained on.
         warnings.filterwarnings("ignore", message=".*resuming from a checkpoint that ended before the epoch ended.*")
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")
-        trainer.fit(module, datamodule=DiPEDataModule(config, datasets, loader_workers), ckpt_path=ckpt_path)
+        datamodule = DiPEDataModule(config, datasets, loader_workers, memory_cache.on)
+        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     p = clock.finish(trainer)
     result = TrainResult(

@@ -1,0 +1,60 @@
+"""Samples kept in memory after their first read, for training sets small enough to hold.
+
+A sample is decoded and resized once: the demo's 784 training samples cost 7 ms each to read (three PNG
+decodes, a resize, two ground-truth maps), about 9% of its training time on a 2-core CPU where the loading
+runs between steps (BENCHMARKS.md). A cached sample is the very tensors the dataset returned, so training
+with and without the cache ends at the same weights bit for bit; the augmentation that follows never
+writes into them (``dipe.data.augment`` builds new tensors).
+
+Loader processes each hold their own copy of what they read, so the cache belongs to a run that loads in
+its own process (``data.memory_cache: auto``, :func:`dipe.training.data.resolve_memory_cache`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+from torch import Tensor
+from torch.utils.data import Dataset
+
+from dipe.data.sample import Sample
+
+__all__ = ["MemoryCache", "sample_nbytes"]
+
+
+def sample_nbytes(sample: Sample) -> int:
+    """The bytes of a sample's tensors (what holding it costs)."""
+    return sum(v.nbytes for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor))
+
+
+class MemoryCache(Dataset):
+    """``dataset[i]``, read once and then served from memory (every sample, up to ``max_bytes`` in all).
+
+    Past ``max_bytes`` further samples are read each time, as without the cache; ``None`` holds them all.
+    """
+
+    def __init__(self, dataset: Dataset, max_bytes: int | None = None) -> None:
+        self.dataset = dataset
+        self.max_bytes = max_bytes
+        self.nbytes = 0
+        self._held: dict[int, Sample] = {}
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> Sample:
+        index = int(index)
+        held = self._held.get(index)
+        if held is not None:
+            return held
+        sample = self.dataset[index]
+        size = sample_nbytes(sample)
+        if self.max_bytes is None or self.nbytes + size <= self.max_bytes:
+            self._held[index] = sample
+            self.nbytes += size
+        return sample
+
+    @property
+    def held(self) -> int:
+        """How many samples are in memory."""
+        return len(self._held)
