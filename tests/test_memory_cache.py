@@ -98,9 +98,18 @@ def test_auto_holds_the_samples_only_without_loader_workers_and_within_the_budge
 
 
 def test_true_and_false_are_kept_whatever_the_workers_or_size():
-    assert resolve_memory_cache(True, _datasets(3, 1), loader_workers=4, ram_bytes=1).on
-    plan = resolve_memory_cache(False, _datasets(3, 1), loader_workers=0, ram_bytes=2**40)
-    assert not plan.on and plan.why.startswith("data.memory_cache: false")
+    forced = resolve_memory_cache(True, _datasets(3, 1), loader_workers=4, ram_bytes=1)
+    assert forced.on and forced.estimated_bytes == 4 * SAMPLE_BYTES
+    datasets = _datasets(3, 1)
+    plan = resolve_memory_cache(False, datasets, loader_workers=0, ram_bytes=2**40)
+    assert not plan.on and plan.why == "data.memory_cache: false"
+    assert plan.estimated_bytes is None and datasets.train.reads == [0, 0, 0]  # nothing read to decide
+
+
+def test_auto_with_loader_workers_reads_nothing_to_decide():
+    datasets = _datasets(3, 1)
+    assert not resolve_memory_cache("auto", datasets, loader_workers=1).on
+    assert datasets.train.reads == [0, 0, 0]
 
 
 @pytest.mark.parametrize("value", ["yes", 1, "on"])
@@ -132,6 +141,6 @@ def test_holding_the_samples_does_not_change_training(tmp_path):
         weights.append(torch.load(result.last_checkpoint, map_location="cpu", weights_only=True)["state_dict"])
         summary = next(line for line in lines if "loader workers" in line)
         assert ("samples held in memory (data.memory_cache: true" in summary) == held
-        assert ("samples read each time (data.memory_cache: false" in summary) == (not held)
+        assert ("samples read each time (data.memory_cache: false)" in summary) == (not held)
     assert weights[0].keys() == weights[1].keys()
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])

@@ -172,10 +172,11 @@ MEMORY_CACHE_AUTO_BYTES = 2 * 2**30  # data.memory_cache: auto holds at most thi
 
 @dataclass(frozen=True)
 class MemoryCachePlan:
-    """Whether the run holds its samples in memory, the estimate it decided from, and why (for the summary)."""
+    """Whether the run holds its samples in memory, the estimate it decided from (None: not needed, so not
+    read), and why (for the summary)."""
 
     on: bool
-    estimated_bytes: int
+    estimated_bytes: int | None
     why: str
 
 
@@ -188,15 +189,17 @@ def resolve_memory_cache(
     sample. Reading the demo's samples was about 9% of its training time on a 2-core CPU (BENCHMARKS.md)."""
     from dipe.system import physical_memory_bytes
 
+    if setting is False:
+        return MemoryCachePlan(False, None, "data.memory_cache: false")
+    if setting == "auto" and loader_workers > 0:
+        return MemoryCachePlan(False, None, f"auto: off, {loader_workers} loader workers read in parallel")
     n = len(datasets.train) + (len(datasets.val) if datasets.val is not None else 0)  # type: ignore[arg-type]
     estimate = sample_nbytes(datasets.train[0]) * n if len(datasets.train) else 0  # type: ignore[arg-type]
     size = f"{n} samples, about {estimate / 2**20:.0f} MiB"
-    if not isinstance(setting, str):
-        return MemoryCachePlan(bool(setting), estimate, f"data.memory_cache: {str(bool(setting)).lower()}; {size}")
+    if setting is True:
+        return MemoryCachePlan(True, estimate, f"data.memory_cache: true; {size}")
     ram = physical_memory_bytes() if ram_bytes is None else ram_bytes
     budget = MEMORY_CACHE_AUTO_BYTES if ram is None else min(MEMORY_CACHE_AUTO_BYTES, ram // 8)
-    if loader_workers > 0:
-        return MemoryCachePlan(False, estimate, f"auto: off, {loader_workers} loader workers read in parallel")
     if estimate > budget:
         return MemoryCachePlan(False, estimate, f"auto: off, {size} > {budget / 2**20:.0f} MiB")
     return MemoryCachePlan(True, estimate, f"auto: on, {size} <= {budget / 2**20:.0f} MiB, no loader worker")
