@@ -20,3 +20,49 @@ def test_help_prints_usage_and_runs_nothing(script, monkeypatch, capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage:") and "| " not in out  # the usage, and no table of a run
+
+
+RUNNER = Path(__file__).resolve().parents[1] / "bench" / "new_cpu_kind.sh"
+
+
+def _fake_monodepth2(folder: Path) -> Path:
+    (folder / "networks").mkdir(parents=True)
+    (folder / "layers.py").write_text("")
+    return folder
+
+
+def test_new_cpu_kind_runner_needs_its_arguments_and_the_reference(tmp_path):
+    import subprocess
+
+    usage = subprocess.run(["bash", str(RUNNER)], capture_output=True, text=True)
+    assert usage.returncode == 2 and "new_cpu_kind.sh OUT MONODEPTH2_DIR" in usage.stdout
+    bad = subprocess.run(["bash", str(RUNNER), str(tmp_path / "out"), str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2 and f"{tmp_path} does not hold the monodepth2 package" in bad.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure(tmp_path):
+    """A stand-in ``python`` records each call (and fails for the two-streams script): every step runs, one
+    at a time, into its own file, and the exit status says that one failed."""
+    import os
+    import subprocess
+
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    log = tmp_path / "calls.txt"
+    fake = bin_dir / "python"
+    fake.write_text(f'#!/bin/sh\necho "$*" >> {log}\ncase "$1" in *two_streams.py) exit 3;; esac\necho table\n')
+    fake.chmod(0o755)
+    ref = _fake_monodepth2(tmp_path / "md2")
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "out"
+    run = subprocess.run(["bash", str(RUNNER), str(out), str(ref), "DEMO"], capture_output=True, text=True, env=env)
+    assert run.returncode == 1 and "FAILED (exit 3)" in run.stdout
+    scripts = [line.split()[0] for line in log.read_text().splitlines() if not line.startswith("-c")]
+    assert [Path(s).name for s in scripts] == [
+        "coarse_conv.py", "ab_step.py", "two_streams.py", "train_step.py", "train_step.py",
+        "reference_step.py", "reference_step.py", "inference.py", "predict_backend.py", "memory_cache.py",
+    ]
+    calls = log.read_text()
+    assert f"--monodepth2 {ref} --steps 5 --compile-objective" in calls and "memory_cache.py --data DEMO" in calls
+    assert (out / "3a_step_channels_last.txt").read_text() == "table\n" and (out / "machine.txt").is_file()
