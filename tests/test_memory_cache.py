@@ -53,8 +53,27 @@ def test_each_sample_is_read_once_and_served_as_read():
     again = [cache[i] for i in (3, 0, 2, 1, 0)]
     assert base.reads == [1, 1, 1, 1]
     assert again[0] is first[3] and again[1] is first[0]
+    fresh = CountingSamples(4)
+    assert all(torch.equal(first[i].frames, fresh[i].frames) for i in range(4))
     assert cache.held == 4 and cache.nbytes == 4 * SAMPLE_BYTES
     assert len(cache) == 4
+
+
+class ViewSamples(CountingSamples):
+    """Samples whose frames are views into one large buffer (as a decoder's output could be)."""
+
+    def __getitem__(self, i: int) -> Sample:
+        s = super().__getitem__(i)
+        buffer = torch.zeros(100, 3, 3, 4, 5)
+        buffer[7] = s.frames
+        return s.with_(frames=buffer[7])
+
+
+def test_a_held_sample_keeps_only_its_own_bytes():
+    cache = MemoryCache(ViewSamples(2))
+    held = cache[1]
+    assert held.frames.untyped_storage().nbytes() == held.frames.nbytes == 180 * 4
+    assert torch.equal(held.frames, CountingSamples(2)[1].frames)
 
 
 def test_past_the_budget_samples_are_read_each_time():

@@ -2,9 +2,9 @@
 
 A sample is decoded and resized once: the demo's 784 training samples cost 7 ms each to read (three PNG
 decodes, a resize, two ground-truth maps), about 9% of its training time on a 2-core CPU where the loading
-runs between steps (BENCHMARKS.md). A cached sample is the very tensors the dataset returned, so training
-with and without the cache ends at the same weights bit for bit; the augmentation that follows never
-writes into them (``dipe.data.augment`` builds new tensors).
+runs between steps (BENCHMARKS.md). A cached sample is an exact copy of what the dataset returned, so
+training with and without the cache ends at the same weights bit for bit; the augmentation that follows
+never writes into it (``dipe.data.augment`` builds new tensors).
 
 Loader processes each hold their own copy of what they read, so the cache belongs to a run that loads in
 its own process (``data.memory_cache: auto``, :func:`dipe.training.data.resolve_memory_cache`).
@@ -25,6 +25,16 @@ __all__ = ["MemoryCache", "sample_nbytes"]
 def sample_nbytes(sample: Sample) -> int:
     """The bytes of a sample's tensors (what holding it costs)."""
     return sum(v.nbytes for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor))
+
+
+def _compact(sample: Sample) -> Sample:
+    """The sample with every tensor copied into storage of its own. Holding what the dataset returned kept
+    the heap around the reading's temporaries: the demo's 391 MiB of samples grew the process by 830 MiB,
+    482 MiB held as copies (glibc, this EPYC). A tensor that is a view of a larger buffer would also keep
+    all of it, more than :func:`sample_nbytes` counts."""
+    return sample.with_(
+        **{f.name: v.clone() for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor)}
+    )
 
 
 class MemoryCache(Dataset):
@@ -50,6 +60,7 @@ class MemoryCache(Dataset):
         sample = self.dataset[index]
         size = sample_nbytes(sample)
         if self.max_bytes is None or self.nbytes + size <= self.max_bytes:
+            sample = _compact(sample)
             self._held[index] = sample
             self.nbytes += size
         return sample
