@@ -21,6 +21,12 @@ if [ ! -d "$ref/networks" ] || [ ! -f "$ref/layers.py" ]; then
   exit 2
 fi
 here=$(cd "$(dirname "$0")" && pwd)
+# bf16 rows only where the CPU computes in bf16 (AVX512_BF16 or AMX): on AVX2 they are emulated, about 10x
+# slower than fp32 (BENCHMARKS.md), and cost 20 minutes on a Zen 3 for nothing a run would use.
+precisions=32
+if grep -qw -e avx512_bf16 -e amx_bf16 "${CPUINFO:-/proc/cpuinfo}"; then
+  precisions=32,bf16-mixed
+fi
 mkdir -p "$out"
 failed=0
 
@@ -42,9 +48,9 @@ step 2a_coarse_conv python "$here/coarse_conv.py"
 step 2b_pose_downsample python "$here/ab_step.py" --a pose_downsample=1 --b pose_downsample=2
 step 2c_two_streams python "$here/two_streams.py"
 step 3a_step_channels_last python "$here/train_step.py" --sizes 160x64:8,640x192:4 --modes weighted --outlier on \
-  --precisions 32,bf16-mixed --channels-last
+  --precisions "$precisions" --channels-last
 step 3b_step_nchw python "$here/train_step.py" --sizes 160x64:8,640x192:4 --modes weighted --outlier on \
-  --precisions 32,bf16-mixed
+  --precisions "$precisions"
 step 4a_reference_step python "$here/reference_step.py" --monodepth2 "$ref" --steps 5
 step 4b_reference_step_compiled python "$here/reference_step.py" --monodepth2 "$ref" --steps 5 --compile-objective
 step 5a_inference python "$here/inference.py" --backends monodepth2,eager,torchscript,onnx,compile --batches 1 \

@@ -41,9 +41,10 @@ def test_new_cpu_kind_runner_needs_its_arguments_and_the_reference(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure(tmp_path):
+@pytest.mark.parametrize("flags", ["fpu avx2 fma", "fpu avx2 avx512f avx512_bf16 amx_bf16 amx_tile"])
+def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure(tmp_path, flags):
     """A stand-in ``python`` records each call (and fails for the two-streams script): every step runs, one
-    at a time, into its own file, and the exit status says that one failed."""
+    at a time, into its own file, and the exit status says that one failed. bf16 rows only with bf16 flags."""
     import os
     import subprocess
 
@@ -54,7 +55,9 @@ def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure
     fake.write_text(f'#!/bin/sh\necho "$*" >> {log}\ncase "$1" in *two_streams.py) exit 3;; esac\necho table\n')
     fake.chmod(0o755)
     ref = _fake_monodepth2(tmp_path / "md2")
-    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(f"processor\t: 0\nflags\t\t: {flags}\n")
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "CPUINFO": str(cpuinfo)}
     out = tmp_path / "out"
     run = subprocess.run(["bash", str(RUNNER), str(out), str(ref), "DEMO"], capture_output=True, text=True, env=env)
     assert run.returncode == 1 and "FAILED (exit 3)" in run.stdout
@@ -66,3 +69,6 @@ def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure
     calls = log.read_text()
     assert f"--monodepth2 {ref} --steps 5 --compile-objective" in calls and "memory_cache.py --data DEMO" in calls
     assert (out / "3a_step_channels_last.txt").read_text() == "table\n" and (out / "machine.txt").is_file()
+    steps = [line for line in calls.splitlines() if "train_step.py" in line]
+    expected = "--precisions 32,bf16-mixed" if "amx_bf16" in flags else "--precisions 32 "
+    assert all(expected in line + " " for line in steps)
