@@ -30,7 +30,7 @@ def sample_nbytes(sample: Sample) -> int:
 def _compact(sample: Sample) -> Sample:
     """The sample with every tensor copied into storage of its own. Holding what the dataset returned kept
     the heap around the reading's temporaries: the demo's 391 MiB of samples grew the process by 830 MiB,
-    482 MiB held as copies (glibc, this EPYC). A tensor that is a view of a larger buffer would also keep
+    482 MiB held as copies (glibc, a 2-core AMD EPYC Zen 3). A tensor that is a view of a larger buffer would keep
     all of it, more than :func:`sample_nbytes` counts."""
     return sample.with_(
         **{f.name: v.clone() for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor)}
