@@ -28,25 +28,17 @@ from train_step import machine  # noqa: E402
 
 def epoch_times(data: Path, held: bool, epochs: int) -> list[float]:
     """Seconds per batch of each epoch, the demo's loader with ``data.memory_cache`` = ``held``."""
-    import json
-
-    from dipe.apps.pipeline.presets import network_size
-    from dipe.config import load_config
+    from dipe.apps.pipeline.presets import demo_config
     from dipe.training.data import DiPEDataModule, build_datasets
 
-    meta = json.loads((data / "dataset.json").read_text())
-    width, height = network_size(int(meta["width"]), int(meta["height"]))
-    config = load_config(
-        "demo",
-        {"data.root": str(data), "data.height": height, "data.width": width, "data.num_workers": 0},
-    )
+    config = demo_config(data, data / "unused-run", None, "cpu", overrides={"data.num_workers": 0})
     dm = DiPEDataModule(config, build_datasets(config), num_workers=0, memory_cache=held)
     loader = dm.train_dataloader()
+    sampler = dm._sampler  # no trainer: the epoch comes from set_epoch, nothing is skipped
+    sampler.current_epoch = sampler.skip_batches = None
     out = []
     for epoch in range(epochs):
-        dm._sampler.set_epoch(epoch)
-        dm._sampler.current_epoch = None
-        dm._sampler.skip_batches = None
+        sampler.set_epoch(epoch)
         t0 = time.perf_counter()
         n = 0
         for _ in loader:
