@@ -22,9 +22,14 @@ from dipe.data.sample import Sample
 __all__ = ["MemoryCache", "sample_nbytes"]
 
 
+def _tensors(sample: Sample) -> dict[str, Tensor]:
+    """A sample's tensor fields by name (the optional ground truth only when present)."""
+    return {f.name: v for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor)}
+
+
 def sample_nbytes(sample: Sample) -> int:
     """The bytes of a sample's tensors (what holding it costs)."""
-    return sum(v.nbytes for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor))
+    return sum(v.nbytes for v in _tensors(sample).values())
 
 
 def _compact(sample: Sample) -> Sample:
@@ -32,9 +37,7 @@ def _compact(sample: Sample) -> Sample:
     the heap around the reading's temporaries: the demo's 391 MiB of samples grew the process by 830 MiB,
     482 MiB held as copies (glibc, a 2-core AMD EPYC Zen 3). A tensor that is a view of a larger buffer would keep
     all of it, more than :func:`sample_nbytes` counts."""
-    return sample.with_(
-        **{f.name: v.clone() for f in fields(sample) if isinstance(v := getattr(sample, f.name), Tensor)}
-    )
+    return sample.with_(**{name: v.clone() for name, v in _tensors(sample).items()})
 
 
 class MemoryCache(Dataset):
