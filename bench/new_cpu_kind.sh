@@ -22,7 +22,8 @@ if [ ! -d "$ref/networks" ] || [ ! -f "$ref/layers.py" ]; then
 fi
 here=$(cd "$(dirname "$0")" && pwd)
 # bf16 rows only where the CPU computes in bf16 (AVX512_BF16 or AMX): on AVX2 they are emulated, about 10x
-# slower than fp32 (BENCHMARKS.md), and cost 20 minutes on a Zen 3 for nothing a run would use.
+# slower than fp32 (BENCHMARKS.md), and cost 20 minutes on a Zen 3 for nothing a run would use. The flags are
+# dipe.training.device.NATIVE_BF16_FLAGS, read here with grep so that the script needs no Python to decide.
 precisions=32
 if grep -qw -e avx512_bf16 -e amx_bf16 "${CPUINFO:-/proc/cpuinfo}"; then
   precisions=32,bf16-mixed
