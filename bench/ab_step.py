@@ -8,7 +8,7 @@ a fixed batch, fp32) with a few of its settings changed:
     python bench/ab_step.py --a coarse_conv=native --b coarse_conv=im2col --nchw
 
 Settings: coarse_conv (native|im2col, default im2col), pose_downsample (default 1), pose_mode (pairs|all),
-adam (fused|loop). Prints the medians, the minima and the ratio, with the CPU.
+adam (fused|loop), batch (default --batch). Prints the medians, the minima and the ratio, with the CPU.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import train_step  # noqa: E402  (the bench's own case builder: the same networks, batch and step)
 
-SETTINGS = {"coarse_conv": str, "pose_downsample": int, "pose_mode": str, "adam": str}
+SETTINGS = {"coarse_conv": str, "pose_downsample": int, "pose_mode": str, "adam": str, "batch": int}
 
 
 def parse_setup(text: str) -> dict:

@@ -1,7 +1,8 @@
 """Profile one training step with torch.profiler and print the top operators by self CPU time.
 
     python bench/profile_step.py [--size 640x192] [--batch 4] [--precision 32|bf16-mixed] [--mode weighted]
-                                 [--no-channels-last] [--coarse-conv native|im2col] [--rows 20]
+                                 [--no-channels-last] [--coarse-conv native|im2col] [--pose-downsample 2]
+                                 [--rows 20] [--sort self_cpu_time_total|cpu_time_total]
 """
 
 from __future__ import annotations
@@ -27,12 +28,16 @@ def main() -> int:
     p.add_argument("--mode", default="weighted")
     p.add_argument("--no-channels-last", action="store_true")
     p.add_argument("--coarse-conv", default="native", choices=["native", "im2col"], help="trainer.coarse_conv")
+    p.add_argument("--pose-downsample", type=int, default=1, help="model.pose_downsample (the demo's: 2)")
     p.add_argument("--rows", type=int, default=20)
+    p.add_argument("--sort", default="self_cpu_time_total", help="a torch.profiler key_averages column")
     args = p.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     torch.manual_seed(0)
     depth_net = DepthNet(pretrained=None, validate=False)
-    pose_net = PoseNet(mode="pairs", num_frames=3, pretrained=None, validate=False)
+    pose_net = PoseNet(
+        mode="pairs", num_frames=3, pretrained=None, validate=False, input_downsample=args.pose_downsample
+    )
     if not args.no_channels_last:
         depth_net.to(memory_format=torch.channels_last)
         pose_net.to(memory_format=torch.channels_last)
@@ -60,7 +65,7 @@ def main() -> int:
         step()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step()
-    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.rows))
+    print(prof.key_averages().table(sort_by=args.sort, row_limit=args.rows))
     return 0
 
 

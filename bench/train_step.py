@@ -192,11 +192,11 @@ IN_PROCESS_DEFAULTS = {"coarse_conv": "im2col", "pose_downsample": 1, "pose_mode
 def in_process_case(args: argparse.Namespace, **settings) -> dict:
     """:func:`build_case` for an in-process comparison: fp32 on the CPU at ``args.size``/``args.batch``, the
     layout ``--nchw`` gives, :data:`IN_PROCESS_DEFAULTS` (the trainer's AVX2 choices at 160x64) with
-    ``settings`` over them."""
-    return build_case(argparse.Namespace(
-        device="cpu", size=args.size, batch=args.batch, channels_last=not args.nchw, compile="off", precision="32",
-        **{**IN_PROCESS_DEFAULTS, **settings},
-    ))  # fmt: skip
+    ``settings`` over them (``batch`` too: a set-up may train another batch size)."""
+    return build_case(argparse.Namespace(**{
+        "device": "cpu", "size": args.size, "batch": args.batch, "channels_last": not args.nchw, "compile": "off",
+        "precision": "32", **IN_PROCESS_DEFAULTS, **settings,
+    }))  # fmt: skip
 
 
 def alternate(steps: dict, rounds: int, per_round: int, warmup: int = 2) -> dict[str, list[float]]:

@@ -87,3 +87,12 @@ def test_ab_step_parses_settings_and_times_both(capsys):
     rows = [line for line in out.splitlines() if line.startswith(("| a:", "| b:"))]
     assert rows[0].startswith("| a: defaults |") and rows[0].endswith("| 1.00x |")
     assert rows[1].startswith("| b: pose_downsample=2 |")
+
+
+def test_ab_step_setting_a_batch_builds_that_batch():
+    """``batch=`` in one set-up overrides --batch for that set-up only (the batch-size candidates are timed so)."""
+    ab_step, train_step = _load("ab_step"), _load("train_step")
+    args = argparse.Namespace(size="64x64", batch=3, nchw=False)
+    assert ab_step.parse_setup("batch=2") == {"batch": 2}
+    assert len(train_step.in_process_case(args, **ab_step.parse_setup("batch=2"))["batch"]) == 2
+    assert len(train_step.in_process_case(args)["batch"]) == 3
