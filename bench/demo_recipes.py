@@ -8,6 +8,7 @@ depend on what else the machine ran: the CPU is printed; idle step times come fr
 
     python bench/demo_recipes.py --data DIR --out runs/recipe [--candidates pairs_b8,all_b8,pairs_b4] [--seeds 0,1]
     python bench/demo_recipes.py --data DIR --out runs/recipe --report     # the table from what is on disk
+    python bench/demo_recipes.py --data DIR --out runs/recipe --report --motion-class oncoming   # on those cars
 """
 
 from __future__ import annotations
@@ -24,14 +25,17 @@ from pathlib import Path
 # the first three candidates were run without one, so a folder keeps its meaning whatever the yaml says now.
 # Each candidate names what demo.yaml has changed since it was first run, so that its folders keep their
 # meaning: the warm-up (demo.yaml since session 7) and the pose network's input (pooled since session 9).
+# And the steps (500, demo.yaml's), so that a change of the recipe's length cannot change them either.
+_STEPS_500 = ["--steps", "500"]
 _PAPER_POSE = ["--model.pose_downsample", "1"]
 _RECIPE_WARMUP = ["--optim.warmup_steps", "100"]
-_NO_WARMUP = [*_PAPER_POSE, "--optim.warmup_steps", "0"]
-_WARMUP = [*_PAPER_POSE, *_RECIPE_WARMUP]
+_NO_WARMUP = [*_STEPS_500, *_PAPER_POSE, "--optim.warmup_steps", "0"]
+_WARMUP = [*_STEPS_500, *_PAPER_POSE, *_RECIPE_WARMUP]
 CANDIDATES: dict[str, list[str]] = {
     "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
     "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
-    "pairs_b4": [*_NO_WARMUP, "--data.batch_size", "4", "--steps", "1000"],  # half the batch, the same samples
+    # half the batch, the same samples
+    "pairs_b4": [*_PAPER_POSE, "--optim.warmup_steps", "0", "--data.batch_size", "4", "--steps", "1000"],
     # the paper's step schedule (lr/5 after 15 of 20 epochs, /25 after 18) scaled to the demo's 5.1 epochs
     "pairs_b8_decay": [*_NO_WARMUP, "--optim.milestones", "[3,4]"],
     # a linear lr warm-up over the first 100 steps: the demo's recipe since 2026-12-18
@@ -45,9 +49,17 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
     # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
     # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
-    "pairs_b8_w100_pose2": [*_RECIPE_WARMUP, "--model.pose_downsample", "2"],
+    "pairs_b8_w100_pose2": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "2"],
     # pooled 4x4 (40x16): a quarter of pose2's pose convolutions again; the pose encoder's last stage is 2x1 there
-    "pairs_b8_w100_pose4": [*_RECIPE_WARMUP, "--model.pose_downsample", "4"],
+    "pairs_b8_w100_pose4": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "4"],
+    # the recipe at batch 4 (its step 0.64x of batch 8's, 0.332 against 0.519 s, bench/ab_step.py), 800 steps:
+    # epoch checkpoints at 196, 392, 588 and 784 steps, so that 588 steps (0.75x the recipe's compute) and
+    # 784 (1.0x) can each be set against the recipe's 500 steps of batch 8
+    "pairs_b4_w100_pose2": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--data.batch_size", "4",
+                            "--steps", "800"],
+    # the recipe stopped after four epochs (pairs_b8_w100_pose2's step-392 checkpoints, the same weights): what
+    # 22% fewer steps cost (session 12: +0.012 on all pixels, +0.10 on oncoming cars; not adopted)
+    "pairs_b8_w100_pose2_392": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")
@@ -88,8 +100,9 @@ def run(name: str, seed: int, data: Path, out: Path) -> Path:
     return folder
 
 
-def curve(folder: Path) -> dict[int, float]:
-    """step -> test AbsRel (all pixels) of one run; ``last`` is the run's final step."""
+def curve(folder: Path, motion_class: str | None = None) -> dict[int, float]:
+    """step -> test AbsRel of one run, on all pixels or on one ``motion_class`` of ``dipe evaluate``'s
+    (``static``, ``same_direction``, ``oncoming``); ``last`` is the run's final step."""
     points: dict[int, float] = {}
     done = folder / "train" / "dipe_stage_done.json"  # absent: the run was stopped; its last is an epoch's
     last_step = json.loads(done.read_text())["global_step"] if done.is_file() else -1
@@ -97,7 +110,8 @@ def curve(folder: Path) -> dict[int, float]:
         m = _CKPT.search(metrics.parent.name + ".ckpt")
         step = int(m.group(1)) if m else last_step
         if step >= 0:
-            points[step] = float(json.loads(metrics.read_text())["abs_rel"])  # all pixels
+            m = json.loads(metrics.read_text())
+            points[step] = float((m[motion_class] if motion_class else m)["abs_rel"])
     return dict(sorted(points.items()))
 
 
@@ -106,15 +120,17 @@ def seconds_per_step(log: Path) -> float | None:
     return float(m.group(1)) if m else None
 
 
-def table(out: Path, names: list[str], seeds: list[int]) -> str:
-    rows = ["| candidate | seed | test AbsRel at step (samples) | final | s/step in its run |", "|---|---|---|---|---|"]
+def table(out: Path, names: list[str], seeds: list[int], motion_class: str | None = None) -> str:
+    pixels = f" ({motion_class} pixels)" if motion_class else ""
+    rows = [f"| candidate | seed | test AbsRel{pixels} at step (samples) | final | s/step in its run |",
+            "|---|---|---|---|---|"]
     finals: dict[str, list[float]] = {}
     for name in names:
         for seed in seeds:
             folder = out / f"{name}_s{seed}"
             if not (folder / "curve.done").is_file():
                 continue
-            c = curve(folder)
+            c = curve(folder, motion_class)
             args = CANDIDATES[name]
             batch = int(args[args.index("--data.batch_size") + 1]) if "--data.batch_size" in args else 8
             cells = ", ".join(f"{s} ({s * batch}): {a:.3f}" for s, a in c.items())
@@ -128,7 +144,9 @@ def table(out: Path, names: list[str], seeds: list[int]) -> str:
     lines = ["\n".join(rows), ""]
     for name, values in finals.items():
         spread = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
-        lines.append(f"- {name}: final test AbsRel {statistics.mean(values):.3f}{spread} over {len(values)} seed(s)")
+        lines.append(
+            f"- {name}: final test AbsRel{pixels} {statistics.mean(values):.3f}{spread} over {len(values)} seed(s)"
+        )
     return "\n".join(lines)
 
 
@@ -139,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--candidates", default=",".join(CANDIDATES))
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--report", action="store_true", help="only print the table of the finished runs")
+    p.add_argument("--motion-class", choices=["static", "same_direction", "oncoming"], default=None,
+                   help="the table's AbsRel on these pixels only (default: all)")
     args = p.parse_args(argv)
     names = args.candidates.split(",")
     unknown = sorted(set(names) - set(CANDIDATES))
@@ -153,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             for name in names:
                 run(name, seed, args.data, args.out)
     print(f"Machine: {describe_machine()}\n")
-    print(table(args.out, names, seeds))
+    print(table(args.out, names, seeds, args.motion_class))
     return 0
 
 

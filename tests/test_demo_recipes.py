@@ -32,6 +32,10 @@ def test_curves_are_read_by_step_and_the_table_pairs_samples_and_seeds(tmp_path)
     _fake_run(tmp_path, "pairs_b8", 1, {"epoch=00-step=000098": 0.40, "last": 0.21}, 500, "0.810")
     _fake_run(tmp_path, "pairs_b4", 0, {"epoch=00-step=000196": 0.39, "last": 0.18}, 1000, "0.550")
     assert demo_recipes.curve(tmp_path / "pairs_b8_s0") == {98: 0.45, 500: 0.19}
+    assert demo_recipes.curve(tmp_path / "pairs_b8_s0", "static") == pytest.approx({98: 0.46, 500: 0.20})
+    static = demo_recipes.table(tmp_path, ["pairs_b8"], [0, 1], "static")
+    assert "test AbsRel (static pixels) at step" in static and "| 0.200 |" in static
+    assert "pairs_b8: final test AbsRel (static pixels) 0.210 ± 0.014 over 2 seed(s)" in static
     assert demo_recipes.seconds_per_step(tmp_path / "pairs_b4_s0.log") == pytest.approx(0.55)
     text = demo_recipes.table(tmp_path, ["pairs_b8", "pairs_b4", "all_b8"], [0, 1])
     assert "| pairs_b8 | 0 | 98 (784): 0.450, 500 (4000): 0.190 | 0.190 | 0.8 |" in text
