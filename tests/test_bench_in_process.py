@@ -96,3 +96,23 @@ def test_ab_step_setting_a_batch_builds_that_batch():
     assert ab_step.parse_setup("batch=2") == {"batch": 2}
     assert len(train_step.in_process_case(args, **ab_step.parse_setup("batch=2"))["batch"]) == 2
     assert len(train_step.in_process_case(args)["batch"]) == 3
+
+
+def test_trainer_overhead_sorts_the_gaps_by_where_they_fall():
+    """Gaps before an epoch's first batch (validation, checkpoint) and those of later epochs (samples from
+    memory) are kept apart from the first epoch's; the step times and the last batches are kept."""
+    timer = _load("trainer_overhead").StepTimer(keep=2)
+    cb = timer.callback
+
+    class Trainer:
+        current_epoch = 0
+
+    trainer = Trainer()
+    for epoch, batches in ((0, 3), (1, 2)):
+        trainer.current_epoch = epoch
+        for i in range(batches):
+            cb.on_train_batch_start(trainer, "module", f"b{epoch}{i}", i)
+            cb.on_train_batch_end(trainer, "module", None, f"b{epoch}{i}", i)
+    assert len(timer.inside) == 5 and all(t >= 0 for t in timer.inside)
+    assert (len(timer.between), len(timer.boundaries), len(timer.between_later)) == (2, 1, 1)
+    assert timer.batches == ["b10", "b11"] and timer.module == "module"
