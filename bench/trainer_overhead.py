@@ -23,58 +23,64 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-from train_step import machine  # noqa: E402
+import lightning as L  # noqa: E402
+from train_step import machine, make_step  # noqa: E402
 
 
-class StepTimer:
-    """Lightning callback: per-step seconds inside the step and between steps; keeps the last batches."""
+class StepTimer(L.Callback):
+    """Lightning callback: per-step seconds inside the step and in the gaps between steps, kept apart by where
+    they fall (the first epoch, an epoch's end, later epochs); keeps the last ``keep`` batches and the module."""
 
     def __init__(self, keep: int) -> None:
-        import lightning as L
-
-        class _CB(L.Callback):
-            def on_train_batch_start(cb, trainer, pl_module, batch, batch_idx):  # noqa: N805
-                now = time.perf_counter()
-                if self._end is not None:  # the first batch of an epoch: validation and the checkpoint came first
-                    gaps = self.boundaries if batch_idx == 0 else self.between_later if trainer.current_epoch else (
-                        self.between)
-                    gaps.append(now - self._end)
-                self._start = now
-                self.batches = ([*self.batches, batch])[-keep:]
-
-            def on_train_batch_end(cb, trainer, pl_module, outputs, batch, batch_idx):  # noqa: N805
-                self._end = time.perf_counter()
-                self.inside.append(self._end - self._start)
-                self.module = pl_module
-
-        self.callback = _CB()
+        self.keep = keep
         self.inside: list[float] = []
-        self.between: list[float] = []
+        self.between: list[float] = []  # the first epoch: every sample read from disk
         self.between_later: list[float] = []  # from the second epoch on (the memory cache serves them)
-        self.boundaries: list[float] = []
+        self.boundaries: list[float] = []  # before an epoch's first batch: validation and the checkpoint came first
         self.batches: list = []
         self.module = None
         self._start = 0.0
         self._end: float | None = None
 
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        now = time.perf_counter()
+        if self._end is not None:
+            if batch_idx == 0:
+                self.boundaries.append(now - self._end)
+            elif trainer.current_epoch:
+                self.between_later.append(now - self._end)
+            else:
+                self.between.append(now - self._end)
+        self._start = now
+        self.batches = [*self.batches, batch][-self.keep:]
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self._end = time.perf_counter()
+        self.inside.append(self._end - self._start)
+        self.module = pl_module
+
 
 def bare_steps(module, batches, steps: int) -> list[float]:
-    """The step as bench/train_step.py times it, on the trained module's networks and optimiser."""
-    from dipe.training.module import objective_for_step
-    from dipe.training.step import compute_losses
+    """bench/train_step.py's step (``make_step``) on the trained module's networks, optimiser and batches."""
+    import torch
 
-    opt = module.trainer.optimizers[0]
+    from dipe.training.module import objective_for_step
+
     objective = objective_for_step(module.config, module.global_step)
+    case = {
+        "device": torch.device("cpu"),
+        "autocast_dtype": None,
+        "depth_net": module.depth_net,
+        "pose_net": module.pose_net,
+        "opt": module.trainer.optimizers[0],
+        "objective_fn": module.objective_fn,
+    }
+    step_of = [make_step({**case, "batch": batch}, objective) for batch in batches]
     out = []
     for i in range(steps):
-        batch = batches[i % len(batches)]
         t0 = time.perf_counter()
-        losses = compute_losses(batch, module.depth_net, module.pose_net, objective, module.objective_fn)
-        opt.zero_grad(set_to_none=True)
-        losses.loss.backward()
-        opt.step()
+        float(step_of[i % len(step_of)]())
         out.append(time.perf_counter() - t0)
-        del losses
     return out
 
 
@@ -93,7 +99,7 @@ def main() -> int:
     timer = StepTimer(keep=4)
     with tempfile.TemporaryDirectory() as tmp:
         config = demo_config(args.data, Path(tmp) / "run", None, "cpu", max_steps=args.steps, progress=False)
-        train(config, printer=lambda *a: None, extra_callbacks=[timer.callback])
+        train(config, printer=lambda *a: None, extra_callbacks=[timer])
         inside = timer.inside[args.skip:]
         between = timer.between[args.skip:]
         bare = bare_steps(timer.module, timer.batches, args.bare_steps)[2:]

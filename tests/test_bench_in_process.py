@@ -101,8 +101,7 @@ def test_ab_step_setting_a_batch_builds_that_batch():
 def test_trainer_overhead_sorts_the_gaps_by_where_they_fall():
     """Gaps before an epoch's first batch (validation, checkpoint) and those of later epochs (samples from
     memory) are kept apart from the first epoch's; the step times and the last batches are kept."""
-    timer = _load("trainer_overhead").StepTimer(keep=2)
-    cb = timer.callback
+    timer = cb = _load("trainer_overhead").StepTimer(keep=2)
 
     class Trainer:
         current_epoch = 0
