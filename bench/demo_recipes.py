@@ -110,8 +110,8 @@ def curve(folder: Path, motion_class: str | None = None) -> dict[int, float]:
         m = _CKPT.search(metrics.parent.name + ".ckpt")
         step = int(m.group(1)) if m else last_step
         if step >= 0:
-            m = json.loads(metrics.read_text())
-            points[step] = float((m[motion_class] if motion_class else m)["abs_rel"])
+            scores = json.loads(metrics.read_text())
+            points[step] = float((scores[motion_class] if motion_class else scores)["abs_rel"])
     return dict(sorted(points.items()))
 
 
