@@ -60,6 +60,12 @@ CANDIDATES: dict[str, list[str]] = {
     # the recipe stopped after four epochs (pairs_b8_w100_pose2's step-392 checkpoints, the same weights): what
     # 22% fewer steps cost (session 12: +0.012 on all pixels, +0.10 on oncoming cars; not adopted)
     "pairs_b8_w100_pose2_392": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392"],
+    # the recipe, and the recipe stopped after four epochs, each with a linear lr cool-down over its last fifth
+    # (steps 400-499, 314-391): a run that stops at full lr ends wherever its last updates threw it (session 13)
+    "pairs_b8_w100_pose2_cd20": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "2",
+                                 "--optim.cooldown_fraction", "0.2"],
+    "pairs_b8_w100_pose2_392_cd20": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392",
+                                     "--optim.cooldown_fraction", "0.2"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

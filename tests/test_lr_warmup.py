@@ -35,7 +35,9 @@ class _Optimiser:
 
 @pytest.mark.parametrize("step, expected", [(0, 0.1), (4, 0.5), (9, 1.0), (10, 1.0)])
 def test_the_step_uses_the_ramped_lr_of_every_group_and_restores_it(step, expected):
-    owner = SimpleNamespace(global_step=step, config=SimpleNamespace(optim=SimpleNamespace(warmup_steps=10)))
+    config = SimpleNamespace(optim=SimpleNamespace(warmup_steps=10, cooldown_fraction=0.0),
+                             trainer=SimpleNamespace(max_steps=-1))  # fmt: skip
+    owner = SimpleNamespace(global_step=step, config=config)
     opt = _Optimiser([1e-3, 4e-3])  # two groups, e.g. optim.pose_decoder_lr_scale 4
     calls = []
     DiPEModule.optimizer_step(owner, 0, 0, opt, lambda: calls.append(1))

@@ -119,6 +119,11 @@ class OptimConfig:
     # a high lr the depth decoder's sigmoid can saturate in the first ten steps, a constant depth that some
     # seeds never leave (docs/results_demo.md); a warm-up keeps the first updates small.
     warmup_steps: int = 0
+    # Linear learning-rate decay over the last fraction of trainer.max_steps, to 1/N of the lr on the last of
+    # those N steps (0: none, the paper's, which decays by epochs through the milestones). A fraction, so that
+    # `dipe demo --steps N` keeps the schedule's shape. A short run that stops at a high lr ends wherever its
+    # last updates threw it; a cool-down lets it settle (docs/results_demo.md).
+    cooldown_fraction: float = 0.0
     pose_decoder_lr_scale: float = 1.0  # the pose decoder's lr is lr * this (1: the paper's single lr)
     # torch's fused Adam: the same update as the per-parameter loop in one kernel over all parameters
     # (several times faster on CPU: BENCHMARKS.md, "SSIM box filter, decoder padding, fused Adam"). False: the loop.
@@ -616,6 +621,13 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(f"config key 'optim.lr' must be positive, got {o.lr}")
     if isinstance(o.warmup_steps, bool) or not isinstance(o.warmup_steps, int) or o.warmup_steps < 0:
         raise ValueError(f"config key 'optim.warmup_steps' must be an integer >= 0, got {o.warmup_steps!r}")
+    if not 0 <= o.cooldown_fraction <= 1:  # also refuses NaN
+        raise ValueError(f"config key 'optim.cooldown_fraction' must be in [0, 1], got {o.cooldown_fraction}")
+    if o.cooldown_fraction and t.max_steps < 1:
+        raise ValueError(
+            f"config key 'optim.cooldown_fraction': {o.cooldown_fraction} is a fraction of trainer.max_steps, "
+            "which is -1 (the run is limited by epochs); set trainer.max_steps"
+        )
     if not 0 < o.gamma <= 1:
         raise ValueError(f"config key 'optim.gamma' must be in (0, 1], got {o.gamma}")
     if list(o.milestones) != sorted(set(o.milestones)) or any(x < 1 for x in o.milestones):

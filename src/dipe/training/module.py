@@ -73,6 +73,26 @@ def warmup_factor(step: int, warmup_steps: int) -> float:
     return 1.0 if step >= warmup_steps else (step + 1) / warmup_steps
 
 
+def cooldown_steps(max_steps: int, fraction: float) -> int:
+    """How many of the run's last steps ``optim.cooldown_fraction`` decays over (at least one when > 0)."""
+    return 0 if fraction <= 0 or max_steps < 1 else max(1, round(fraction * max_steps))
+
+
+def cooldown_factor(step: int, max_steps: int, fraction: float) -> float:
+    """The lr multiplier of the cool-down at global ``step``: 1 until the last N steps, then (max_steps - step) / N,
+    so the first of them runs at the full lr and the last at 1/N of it."""
+    n = cooldown_steps(max_steps, fraction)
+    if n == 0 or step < max_steps - n:
+        return 1.0
+    return max(max_steps - step, 1) / n
+
+
+def lr_factor(step: int, config: RunConfig) -> float:
+    """Warm-up times cool-down: both functions of the global step only, so a resumed run continues them."""
+    o = config.optim
+    return warmup_factor(step, o.warmup_steps) * cooldown_factor(step, config.trainer.max_steps, o.cooldown_fraction)
+
+
 def step_scalars(out: StepOutput) -> dict[str, Tensor]:
     """Detached scalars of one step, named for TensorBoard: losses per scale and mask kept-fractions."""
     o = out.objective
@@ -329,13 +349,13 @@ class DiPEModule(L.LightningModule):
     def applied_lr(self, step: int) -> float:
         """The lr the first group's update uses at global ``step``: the scheduled one times the warm-up."""
         scheduled = self.trainer.optimizers[0].param_groups[0]["lr"]
-        return float(scheduled) * warmup_factor(step, self.config.optim.warmup_steps)
+        return float(scheduled) * lr_factor(step, self.config)
 
     def optimizer_step(self, epoch, batch_idx, optimizer, optimizer_closure=None) -> None:
-        """The scheduled step, with ``optim.warmup_steps``' linear ramp applied to this step only: every
-        group's lr is scaled by (step + 1) / N and restored after, so the epoch schedule and a resumed run
-        (which restores the global step) see the unwarmed values."""
-        factor = warmup_factor(self.global_step, self.config.optim.warmup_steps)
+        """The scheduled step, with the warm-up's and cool-down's factor (``lr_factor``) applied to this step
+        only: every group's lr is scaled and restored after, so the epoch schedule and a resumed run (which
+        restores the global step) see the unscaled values."""
+        factor = lr_factor(self.global_step, self.config)
         if factor == 1.0:
             optimizer.step(closure=optimizer_closure)
             return

@@ -105,7 +105,7 @@ def train(
         resolve_coarse_conv,
         resolve_loader_workers,
     )
-    from dipe.training.module import DiPEModule, collapse_message
+    from dipe.training.module import DiPEModule, collapse_message, cooldown_steps
     from dipe.training.progress import RunClock, StepProgressBar, TimeCap
 
     config = config_from_dict(_as_dict(config))  # re-validate: a config edited in code is checked too
@@ -261,6 +261,9 @@ def train(
             printer(f"  ImageNet weights: {loaded}")
         if config.optim.warmup_steps:
             printer(f"  lr warm-up: linear over the first {config.optim.warmup_steps} steps (optim.warmup_steps)")
+        if config.optim.cooldown_fraction:
+            n = cooldown_steps(t.max_steps, config.optim.cooldown_fraction)
+            printer(f"  lr cool-down: linear over the last {n} of {t.max_steps} steps (optim.cooldown_fraction)")
         if t.auto_mask_warmup_steps and config.objective.auto_mask:
             printer(f"  auto-mask off for the first {t.auto_mask_warmup_steps} steps (trainer.auto_mask_warmup_steps)")
         if t.outlier_warmup_steps and config.objective.outlier_mask:
