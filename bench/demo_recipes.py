@@ -66,6 +66,9 @@ CANDIDATES: dict[str, list[str]] = {
                                  "--optim.cooldown_fraction", "0.2"],
     "pairs_b8_w100_pose2_392_cd20": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392",
                                      "--optim.cooldown_fraction", "0.2"],
+    # 392 steps with the cool-down over their second half (steps 196-391): does a longer decay buy back more?
+    "pairs_b8_w100_pose2_392_cd50": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392",
+                                     "--optim.cooldown_fraction", "0.5"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

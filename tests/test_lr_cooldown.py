@@ -74,7 +74,10 @@ def test_the_decay_is_logged_and_continues_across_a_resume(tmp_path):
     lines: list[str] = []
     assert train(cfg, printer=lines.append, extra_callbacks=[StopAfter(3)]).global_step == 3
     assert any("lr cool-down: linear over the last 3 of 5 steps (optim.cooldown_fraction)" in s for s in lines)
-    assert train(cfg, resume="last", printer=lambda s: None).global_step == 5
+    resumed: list[str] = []
+    assert train(cfg, resume="last", printer=resumed.append).global_step == 5
+    # the epoch line shows the lr the last step used (1/3 of 1e-3), not the schedule's undecayed one
+    assert any("step 5 |" in s and "| lr 3.33e-04 |" in s for s in resumed), resumed
     rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     lr = {r["step"]: r["lr"] for r in rows if "loss" in r}
     # steps 0-1 at the lr, then 3/3, 2/3, 1/3 of it; the metrics number the step just taken from 1

@@ -292,7 +292,7 @@ class EpochSummary(L.Callback):
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._t0 = time.perf_counter()
 
-    def _line(self, trainer: L.Trainer) -> str:
+    def _line(self, trainer: L.Trainer, pl_module: L.LightningModule) -> str:
         m = trainer.callback_metrics
         parts = [f"epoch {trainer.current_epoch + 1}/{trainer.max_epochs}", f"step {trainer.global_step}"]
         for key, label in (
@@ -303,7 +303,10 @@ class EpochSummary(L.Callback):
         ):
             if key in m:
                 parts.append(f"{label} {float(m[key]):.4f}")
-        parts.append(f"lr {trainer.optimizers[0].param_groups[0]['lr']:.2e}")
+        # the lr the last step used: the schedule's times the warm-up's or cool-down's factor where the module has them
+        applied = getattr(pl_module, "applied_lr", None)
+        lr = applied(max(trainer.global_step - 1, 0)) if applied else trainer.optimizers[0].param_groups[0]["lr"]
+        parts.append(f"lr {lr:.2e}")
         if self.throughput is not None:
             parts.append(f"{self.throughput.epoch_samples_per_s:.1f} samples/s (epoch)")
         parts.append(f"{time.perf_counter() - self._t0:.0f}s")
@@ -311,4 +314,4 @@ class EpochSummary(L.Callback):
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.is_global_zero:
-            self.printer(self._line(trainer))
+            self.printer(self._line(trainer, pl_module))
