@@ -48,6 +48,7 @@ step() {  # step NAME COMMAND...: run one script, its output to OUT/NAME.txt, an
 step 2a_coarse_conv python "$here/coarse_conv.py"
 step 2b_pose_downsample python "$here/ab_step.py" --a pose_downsample=1 --b pose_downsample=2
 step 2c_two_streams python "$here/two_streams.py"
+step 2d_against_2ebe436 python "$here/against_rev.py" --rev 2ebe436 --rounds 4
 step 3a_step_channels_last python "$here/train_step.py" --sizes 160x64:8,640x192:4 --modes weighted --outlier on \
   --precisions "$precisions" --channels-last
 step 3b_step_nchw python "$here/train_step.py" --sizes 160x64:8,640x192:4 --modes weighted --outlier on \

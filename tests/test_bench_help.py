@@ -63,7 +63,7 @@ def test_new_cpu_kind_runner_runs_every_step_in_order_and_goes_on_past_a_failure
     assert run.returncode == 1 and "FAILED (exit 3)" in run.stdout
     scripts = [line.split()[0] for line in log.read_text().splitlines() if not line.startswith("-c")]
     assert [Path(s).name for s in scripts] == [
-        "coarse_conv.py", "ab_step.py", "two_streams.py", "train_step.py", "train_step.py",
+        "coarse_conv.py", "ab_step.py", "two_streams.py", "against_rev.py", "train_step.py", "train_step.py",
         "reference_step.py", "reference_step.py", "inference.py", "predict_backend.py", "memory_cache.py",
     ]
     calls = log.read_text()
