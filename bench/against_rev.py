@@ -67,11 +67,16 @@ def order(labels: list[str], rnd: int) -> list[str]:
 
 
 def table(times: dict[str, list[float]], baseline: str) -> str:
+    """Each set-up's rounds, their median, and the speed-up over ``baseline`` two ways: by the medians, and as
+    the median of the rounds' own ratios (each round's cases ran minutes apart, so the drift cancels better)."""
     med = {k: statistics.median(v) for k, v in times.items()}
-    lines = [f"| set-up | s/step per round | median | speed-up over {baseline} (medians) |", "|---|---|---|---|"]
+    lines = [f"| set-up | s/step per round | median | speed-up over {baseline}: medians | per round (median) |",
+             "|---|---|---|---|---|"]  # fmt: skip
     for label, t in times.items():
+        ratios = [b / x for b, x in zip(times[baseline], t, strict=True)]
         lines.append(f"| {label} | {', '.join(f'{x:.3f}' for x in t)} | {med[label]:.3f} | "
-                     f"{med[baseline] / med[label]:.2f}x |")  # fmt: skip
+                     f"{med[baseline] / med[label]:.2f}x | {', '.join(f'{r:.2f}' for r in ratios)} "
+                     f"({statistics.median(ratios):.2f}x) |")  # fmt: skip
     return "\n".join(lines)
 
 

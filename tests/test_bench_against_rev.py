@@ -34,8 +34,9 @@ def test_rounds_alternate_the_order(against_rev):
 
 def test_table_gives_speed_ups_over_the_baseline_by_medians(against_rev):
     text = against_rev.table({"old": [0.9, 0.8, 1.0], "new": [0.5, 0.4, 0.6]}, "old")
-    assert "| old | 0.900, 0.800, 1.000 | 0.900 | 1.00x |" in text
-    assert "| new | 0.500, 0.400, 0.600 | 0.500 | 1.80x |" in text
+    assert "| old | 0.900, 0.800, 1.000 | 0.900 | 1.00x | 1.00, 1.00, 1.00 (1.00x) |" in text
+    # by the medians 0.9 / 0.5; round by round 1.80, 2.00, 1.67, whose median is 1.80
+    assert "| new | 0.500, 0.400, 0.600 | 0.500 | 1.80x | 1.80, 2.00, 1.67 (1.80x) |" in text
 
 
 def test_todays_set_ups_follow_auto_for_the_isa(against_rev):
