@@ -3,12 +3,11 @@ each step like the warm-up (so the saved optimiser state holds the undecayed lr 
 
 from __future__ import annotations
 
-import json
 import math
 from types import SimpleNamespace
 
 import pytest
-from test_train_fixtures import StopAfter, make_tiny_dataset, tiny_overrides
+from test_train_fixtures import StopAfter, logged_lrs, lr_schedule_run
 
 from dipe.config import load_config
 from dipe.training import train
@@ -67,10 +66,7 @@ def test_a_cool_down_needs_a_step_count():
 
 @pytest.mark.slow
 def test_the_decay_is_logged_and_continues_across_a_resume(tmp_path):
-    root = make_tiny_dataset(tmp_path / "data", {"train": 8})
-    extra = {"data.val_split": "", "log.histogram_samples": 0, "log.tensorboard": False, "optim.lr": 1e-3,
-             "optim.cooldown_fraction": 0.6, "trainer.max_steps": 5, "trainer.checkpoint_every_n_steps": 2}  # fmt: skip
-    cfg = load_config(None, tiny_overrides(root, tmp_path / "run", **extra))
+    cfg, metrics = lr_schedule_run(tmp_path, **{"optim.cooldown_fraction": 0.6})
     lines: list[str] = []
     assert train(cfg, printer=lines.append, extra_callbacks=[StopAfter(3)]).global_step == 3
     assert any("lr cool-down: linear over the last 3 of 5 steps (optim.cooldown_fraction)" in s for s in lines)
@@ -78,7 +74,6 @@ def test_the_decay_is_logged_and_continues_across_a_resume(tmp_path):
     assert train(cfg, resume="last", printer=resumed.append).global_step == 5
     # the epoch line shows the lr the last step used (1/3 of 1e-3), not the schedule's undecayed one
     assert any("step 5 |" in s and "| lr 3.33e-04 |" in s for s in resumed), resumed
-    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    lr = {r["step"]: r["lr"] for r in rows if "loss" in r}
+    lr = logged_lrs(metrics)
     # steps 0-1 at the lr, then 3/3, 2/3, 1/3 of it; the metrics number the step just taken from 1
     assert [lr[k] for k in (1, 2, 3, 4, 5)] == pytest.approx([1e-3, 1e-3, 1e-3, 2e-3 / 3, 1e-3 / 3])

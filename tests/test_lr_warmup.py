@@ -3,12 +3,11 @@ undone after it, so the epoch schedule, the saved optimiser state and a resumed 
 
 from __future__ import annotations
 
-import json
 from types import SimpleNamespace
 
 import pytest
 import torch
-from test_train_fixtures import StopAfter, make_tiny_dataset, tiny_overrides
+from test_train_fixtures import StopAfter, logged_lrs, lr_schedule_run
 
 from dipe.config import load_config
 from dipe.training import train
@@ -53,16 +52,12 @@ def test_bad_warmup_is_refused_by_name(value):
 
 @pytest.mark.slow
 def test_the_ramp_is_logged_and_continues_across_a_resume(tmp_path):
-    root = make_tiny_dataset(tmp_path / "data", {"train": 8})
-    extra = {"data.val_split": "", "log.histogram_samples": 0, "log.tensorboard": False, "optim.lr": 1e-3,
-             "optim.warmup_steps": 10, "trainer.max_steps": 5, "trainer.checkpoint_every_n_steps": 2}  # fmt: skip
-    cfg = load_config(None, tiny_overrides(root, tmp_path / "run", **extra))
+    cfg, metrics = lr_schedule_run(tmp_path, **{"optim.warmup_steps": 10})
     lines: list[str] = []
     assert train(cfg, printer=lines.append, extra_callbacks=[StopAfter(2)]).global_step == 2
     assert any("lr warm-up: linear over the first 10 steps (optim.warmup_steps)" in s for s in lines)
     saved = torch.load(tmp_path / "run" / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)
     assert saved["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(1e-3)  # the unwarmed lr
     assert train(cfg, resume="last", printer=lambda s: None).global_step == 5
-    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    lr = {r["step"]: r["lr"] for r in rows if "loss" in r}
+    lr = logged_lrs(metrics)
     assert [lr[k] for k in (1, 2, 3, 4, 5)] == pytest.approx([1e-4, 2e-4, 3e-4, 4e-4, 5e-4])

@@ -7,6 +7,7 @@ differ by a known, exact horizontal shift and the ground truth is known.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import lightning as L
@@ -78,6 +79,23 @@ def tiny_overrides(data_root: Path, out: Path, **extra) -> dict:
     }
     base.update(extra)
     return base
+
+
+def lr_schedule_run(tmp_path: Path, **keys):
+    """A 5-step run at lr 1e-3 on 8 tiny samples, a checkpoint every 2 steps, plus ``keys`` (the lr schedule
+    under test), and its metrics file: the set-up of the warm-up's and cool-down's resume tests."""
+    from dipe.config import load_config
+
+    root = make_tiny_dataset(tmp_path / "data", {"train": 8})
+    extra = {"data.val_split": "", "log.histogram_samples": 0, "log.tensorboard": False, "optim.lr": 1e-3,
+             "trainer.max_steps": 5, "trainer.checkpoint_every_n_steps": 2, **keys}  # fmt: skip
+    return load_config(None, tiny_overrides(root, tmp_path / "run", **extra)), tmp_path / "run" / "metrics.jsonl"
+
+
+def logged_lrs(metrics: Path) -> dict[int, float]:
+    """The lr each logged training step used, by step (counted from 1: the step just taken)."""
+    rows = [json.loads(line) for line in metrics.read_text().splitlines()]
+    return {r["step"]: r["lr"] for r in rows if "loss" in r}
 
 
 def test_tiny_dataset_frames_shift_by_known_amount(tmp_path):
