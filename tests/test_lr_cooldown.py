@@ -77,3 +77,16 @@ def test_the_decay_is_logged_and_continues_across_a_resume(tmp_path):
     lr = logged_lrs(metrics)
     # steps 0-1 at the lr, then 3/3, 2/3, 1/3 of it; the metrics number the step just taken from 1
     assert [lr[k] for k in (1, 2, 3, 4, 5)] == pytest.approx([1e-3, 1e-3, 1e-3, 2e-3 / 3, 1e-3 / 3])
+
+
+def test_the_demo_report_states_the_ramps():
+    from dipe.apps.pipeline.demo_report import lr_note
+
+    demo = load_config(None, {"optim.lr": 5e-4, "optim.warmup_steps": 100, "trainer.max_steps": 500})
+    assert lr_note(demo) == "Optimiser Adam, lr 0.0005 with a linear warm-up over the first 100 steps"
+    cooled = load_config(None, {"optim.warmup_steps": 100, "optim.cooldown_fraction": 0.2, "trainer.max_steps": 500})
+    assert lr_note(cooled).endswith(
+        "with a linear warm-up over the first 100 steps and a linear cool-down over the last 100 "
+        "(optim.cooldown_fraction 0.2)"
+    )
+    assert lr_note(load_config(None, {"optim.lr": 1e-4})) == "Optimiser Adam, lr 0.0001"

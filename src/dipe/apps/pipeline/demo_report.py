@@ -157,6 +157,19 @@ def _steps_note(training: Any, config: Any) -> str:
     return f"{training.global_step} of {planned} steps{capped}"
 
 
+def lr_note(config: Any) -> str:
+    """The optimiser's lr and its per-step ramps, as the report's "how this run was made" states them."""
+    from dipe.training.module import cooldown_steps
+
+    o, ramps = config.optim, []
+    if o.warmup_steps:
+        ramps.append(f"a linear warm-up over the first {o.warmup_steps} steps")
+    n = cooldown_steps(config.trainer.max_steps, o.cooldown_fraction)
+    if n:
+        ramps.append(f"a linear cool-down over the last {n} (optim.cooldown_fraction {o.cooldown_fraction:g})")
+    return f"Optimiser Adam, lr {o.lr:g}" + (f" with {' and '.join(ramps)}" if ramps else "")
+
+
 def no_step_report(result_bits: dict[str, Any], training: Any, config: Any, headline: str | None) -> Any:
     """The report of a run the time cap stopped before its first step: the headline and how it was made,
     nothing evaluated."""
@@ -346,7 +359,7 @@ def build_report(
                     if config.trainer.auto_mask_warmup_steps and config.objective.auto_mask
                     else ""
                 )
-                + f". Optimiser Adam, lr {config.optim.lr:g}. Precision "
+                + f". {lr_note(config)}. Precision "
                 f"{config.trainer.precision}. Training {training.status} ({_steps_note(training, config)}); "
                 "files in `train/`, evaluation outputs in "
                 "`eval/`, "
