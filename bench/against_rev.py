@@ -48,13 +48,18 @@ def case_command(tree: Path, size: str, batch: int, warmup: int, steps: int, ext
             "--steps", str(steps), *extra]  # fmt: skip
 
 
-def run_case(tree: Path, command: list[str]) -> dict:
-    """One case in a process that imports ``tree``'s package; its JSON row, with the package's path checked."""
+def tree_env(tree: Path) -> dict[str, str]:
+    """The environment whose ``import dipe`` is ``tree``'s package; checked once per tree, not per case."""
     env = {**os.environ, "PYTHONPATH": str(tree / "src")}
     probe = subprocess.run([sys.executable, "-c", "import dipe; print(dipe.__file__)"], capture_output=True,
                            text=True, env=env, cwd=tree, check=True)  # fmt: skip
     if not Path(probe.stdout.strip()).resolve().is_relative_to(tree.resolve()):
         raise RuntimeError(f"the case for {tree} would import dipe from {probe.stdout.strip()}")
+    return env
+
+
+def run_case(tree: Path, env: dict[str, str], command: list[str]) -> dict:
+    """One case in a process with ``env`` (:func:`tree_env`), run in ``tree``; its JSON row."""
     out = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tree)
     if out.returncode != 0:
         raise RuntimeError(f"{shlex.join(command)} failed:\n{out.stderr[-2000:]}")
@@ -114,11 +119,13 @@ def main() -> int:
         old_tree = Path(tmp) / "tree"
         old_label = f"{commit[:7]} ({args.rev})" if not commit.startswith(args.rev) else commit[:7]
         setups = {old_label: (old_tree, shlex.split(args.old_args))} | {k: (ROOT, v) for k, v in now.items()}
+        envs = {tree: tree_env(tree) for tree, _ in setups.values()}
         times: dict[str, list[float]] = {k: [] for k in setups}
         for rnd in range(args.rounds):
             for label in order(list(setups), rnd):
                 tree, extra = setups[label]
-                row = run_case(tree, case_command(tree, args.size, args.batch, args.warmup, args.steps, extra))
+                command = case_command(tree, args.size, args.batch, args.warmup, args.steps, extra)
+                row = run_case(tree, envs[tree], command)
                 times[label].append(row["s_per_step"])
                 print(f"round {rnd + 1}: {label}: {row['s_per_step']:.3f} s/step "
                       f"(sgemm probe {row.get('sgemm_gflops', float('nan')):.0f} GFLOP/s)", flush=True)  # fmt: skip

@@ -31,6 +31,7 @@ _PAPER_POSE = ["--model.pose_downsample", "1"]
 _RECIPE_WARMUP = ["--optim.warmup_steps", "100"]
 _NO_WARMUP = [*_STEPS_500, *_PAPER_POSE, "--optim.warmup_steps", "0"]
 _WARMUP = [*_STEPS_500, *_PAPER_POSE, *_RECIPE_WARMUP]
+_POOLED = [*_RECIPE_WARMUP, "--model.pose_downsample", "2"]  # the recipe since session 9, less its step count
 CANDIDATES: dict[str, list[str]] = {
     "pairs_b8": _NO_WARMUP,  # the recipe before the warm-up: batch 8, pose from pairs, 500 steps
     "all_b8": [*_NO_WARMUP, "--model.pose_mode", "all"],  # one pose pass for both sources (the paper's all-input)
@@ -49,26 +50,22 @@ CANDIDATES: dict[str, list[str]] = {
     "pairs_b8_w100_nchw": [*_WARMUP, "--trainer.channels_last", "false"],
     # the recipe with the pose network on frames average-pooled 2x2 (80x32): its encoder was half of the step's
     # convolutions, and the step 1.39x faster (0.706 -> 0.507 s, BENCHMARKS.md)
-    "pairs_b8_w100_pose2": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "2"],
+    "pairs_b8_w100_pose2": [*_STEPS_500, *_POOLED],
     # pooled 4x4 (40x16): a quarter of pose2's pose convolutions again; the pose encoder's last stage is 2x1 there
     "pairs_b8_w100_pose4": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "4"],
     # the recipe at batch 4 (its step 0.64x of batch 8's, 0.332 against 0.519 s, bench/ab_step.py), 800 steps:
     # epoch checkpoints at 196, 392, 588 and 784 steps, so that 588 steps (0.75x the recipe's compute) and
     # 784 (1.0x) can each be set against the recipe's 500 steps of batch 8
-    "pairs_b4_w100_pose2": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--data.batch_size", "4",
-                            "--steps", "800"],
+    "pairs_b4_w100_pose2": [*_POOLED, "--data.batch_size", "4", "--steps", "800"],
     # the recipe stopped after four epochs (pairs_b8_w100_pose2's step-392 checkpoints, the same weights): what
     # 22% fewer steps cost (session 12: +0.012 on all pixels, +0.10 on oncoming cars; not adopted)
-    "pairs_b8_w100_pose2_392": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392"],
+    "pairs_b8_w100_pose2_392": [*_POOLED, "--steps", "392"],
     # the recipe, and the recipe stopped after four epochs, each with a linear lr cool-down over its last fifth
     # (steps 400-499, 314-391): a run that stops at full lr ends wherever its last updates threw it (session 13)
-    "pairs_b8_w100_pose2_cd20": [*_STEPS_500, *_RECIPE_WARMUP, "--model.pose_downsample", "2",
-                                 "--optim.cooldown_fraction", "0.2"],
-    "pairs_b8_w100_pose2_392_cd20": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392",
-                                     "--optim.cooldown_fraction", "0.2"],
+    "pairs_b8_w100_pose2_cd20": [*_STEPS_500, *_POOLED, "--optim.cooldown_fraction", "0.2"],
+    "pairs_b8_w100_pose2_392_cd20": [*_POOLED, "--steps", "392", "--optim.cooldown_fraction", "0.2"],
     # 392 steps with the cool-down over their second half (steps 196-391): does a longer decay buy back more?
-    "pairs_b8_w100_pose2_392_cd50": [*_RECIPE_WARMUP, "--model.pose_downsample", "2", "--steps", "392",
-                                     "--optim.cooldown_fraction", "0.5"],
+    "pairs_b8_w100_pose2_392_cd50": [*_POOLED, "--steps", "392", "--optim.cooldown_fraction", "0.5"],
 }
 _CKPT = re.compile(r"step=(\d+)\.ckpt$")
 _SPEED = re.compile(r"measured [\d.]+ steps/s \(([\d.]+) s/step\)")

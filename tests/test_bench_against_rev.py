@@ -58,7 +58,7 @@ def test_the_exported_tree_is_what_its_cases_import(against_rev, tmp_path):
     assert (tree / "src" / "dipe" / "__init__.py").is_file() and (tree / "bench" / "train_step.py").is_file()
     # a case that only imports dipe and prints where from, through the same path check
     probe = [sys.executable, "-c", "import json, dipe; print(json.dumps({'s_per_step': 1.0, 'at': dipe.__file__}))"]
-    row = against_rev.run_case(tree, probe)
+    row = against_rev.run_case(tree, against_rev.tree_env(tree), probe)
     assert Path(row["at"]).resolve().is_relative_to(tree.resolve())
 
 

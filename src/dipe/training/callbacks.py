@@ -303,10 +303,8 @@ class EpochSummary(L.Callback):
         ):
             if key in m:
                 parts.append(f"{label} {float(m[key]):.4f}")
-        # the lr the last step used: the schedule's times the warm-up's or cool-down's factor where the module has them
-        applied = getattr(pl_module, "applied_lr", None)
-        lr = applied(max(trainer.global_step - 1, 0)) if applied else trainer.optimizers[0].param_groups[0]["lr"]
-        parts.append(f"lr {lr:.2e}")
+        # the lr the last step used (the schedule's times the warm-up's and cool-down's factor), as MetricsFile logs it
+        parts.append(f"lr {pl_module.applied_lr(max(trainer.global_step - 1, 0)):.2e}")
         if self.throughput is not None:
             parts.append(f"{self.throughput.epoch_samples_per_s:.1f} samples/s (epoch)")
         parts.append(f"{time.perf_counter() - self._t0:.0f}s")

@@ -347,7 +347,7 @@ class DiPEModule(L.LightningModule):
         }
 
     def applied_lr(self, step: int) -> float:
-        """The lr the first group's update uses at global ``step``: the scheduled one times the warm-up."""
+        """The lr the first group's update uses at global ``step``: the scheduled one times ``lr_factor``."""
         scheduled = self.trainer.optimizers[0].param_groups[0]["lr"]
         return float(scheduled) * lr_factor(step, self.config)
 
