@@ -7,6 +7,7 @@
 #
 #     bash bench/warm_start_study.sh                        # everything, resumable: rerun after a stop
 #     WARM_STEPS=1000 bash bench/warm_start_study.sh        # skip the probe's choice of the warm-start length
+#     PARALLEL=1 bash bench/warm_start_study.sh              # the densities side by side, cores shared out
 #
 # The protocol is docs/results.md's dose-response study ("When does the outlier mask help?"): demo preset
 # (160x64, batch 8, fp32 on a CPU), the full test split, warm starts are baselines from scratch (auto-mask
@@ -42,12 +43,30 @@ ARM_STEPS=${ARM_STEPS:-100}
 TOLERANCE=${TOLERANCE:-2}  # % of the validation AbsRel per 100 steps
 WARM_STEPS=${WARM_STEPS:-}  # empty: the probe decides
 PYTHON=${PYTHON:-python}
+PARALLEL=${PARALLEL:-0}  # 1: one process per density at once, each with its share of the cores
 COMMON=(--preset demo --device cpu --no-progress --eval-max-images 0 --data.batch_size 8)
 
 IFS=, read -ra DENSITIES <<< "$TRAFFIC"
 mkdir -p "$OUT"
 start=$SECONDS
 dipe() { "$PYTHON" -m dipe "$@"; }
+if [[ "$PARALLEL" == 1 ]]; then
+  cores=$(nproc)
+  COMMON+=(--trainer.cpu_threads $(( cores / ${#DENSITIES[@]} > 0 ? cores / ${#DENSITIES[@]} : 1 )))
+fi
+# each density's command: in the background with PARALLEL=1 (its log in OUT/<stage>_traffic<x>.log), else now
+pids=()
+each() {
+  local stage=$1; shift
+  if [[ "$PARALLEL" == 1 ]]; then "$@" > "$OUT/${stage}_traffic$x.log" 2>&1 & pids+=($!); else "$@"; fi
+}
+# the background commands' end; one that failed stops the study (its log says why)
+settle() {
+  local failed=0
+  for pid in "${pids[@]}"; do wait "$pid" || failed=1; done
+  pids=()
+  if (( failed )); then echo "a density's run failed: see $OUT/*_traffic*.log" >&2; exit 1; fi
+}
 
 # 1. the probe and its validation curve
 if [[ -z "$WARM_STEPS" ]]; then
@@ -101,15 +120,17 @@ echo "$WARM_STEPS" > "$OUT/warm_steps.txt"
 
 # 2. a warm start per density and seed; 3. the arms from each, crossed with the arm seeds
 for x in "${DENSITIES[@]}"; do
-  dipe ablate "${COMMON[@]}" --minutes 240 --synth.traffic "$x" --variants baseline --seeds "$WARM_SEEDS" \
-    --steps "$WARM_STEPS" --data "$OUT/data/traffic$x" --out "$OUT/warm/traffic$x"
+  each warm dipe ablate "${COMMON[@]}" --minutes 240 --synth.traffic "$x" --variants baseline \
+    --seeds "$WARM_SEEDS" --steps "$WARM_STEPS" --data "$OUT/data/traffic$x" --out "$OUT/warm/traffic$x"
 done
+settle
 for x in "${DENSITIES[@]}"; do
-  dipe ablate "${COMMON[@]}" --minutes 60 --synth.traffic "$x" --variants baseline,outlier --steps "$ARM_STEPS" \
-    --init-seeds "$WARM_SEEDS" --seeds "$ARM_SEEDS" \
+  each arms dipe ablate "${COMMON[@]}" --minutes 60 --synth.traffic "$x" --variants baseline,outlier \
+    --steps "$ARM_STEPS" --init-seeds "$WARM_SEEDS" --seeds "$ARM_SEEDS" \
     --init "$OUT/warm/traffic$x/baseline/seed{init_seed}/train/checkpoints/last.ckpt" \
     --data "$OUT/data/traffic$x" --trainer.auto_mask_warmup_steps 0 --drop-checkpoints --out "$OUT/arms/traffic$x"
 done
+settle
 
 # 4. the table over both densities, the warm starts, the machine and the time
 "$PYTHON" - "$OUT" "$((SECONDS - start))" <<'EOF'

@@ -83,3 +83,32 @@ def test_reduce_frame_keeps_small_frames_and_scales_big_ones():
     assert small.shape == (100, 200) and f == 1.0
     big, f = reduce_frame(np.zeros((370, 1226, 3), np.uint8))
     assert big.shape == (193, 640) and f == pytest.approx(640 / 1226)
+
+
+def test_the_benchmark_renders_a_parked_camera_that_the_check_refuses(tmp_path, capsys):
+    """``synth.ego_motion: parked``: the camera never moves while the traffic passes, and ``dipe check`` on
+    the rendered frames exits 1 with the reason, although the picture changes every frame."""
+    from dipe.synth import SynthConfig, generate
+
+    config = SynthConfig.preset(
+        "tiny", width=320, height=96, train_sequences=1, val_sequences=0, test_sequences=0,
+        train_frames=24, ego_motion="parked", traffic=4.0,
+    )  # fmt: skip
+    out = generate(tmp_path / "parked", config, progress=False)
+    seq = out / "train" / "000"
+    poses = np.loadtxt(seq / "poses.txt").reshape(-1, 3, 4)
+    assert np.array_equal(poses, np.broadcast_to(poses[0], poses.shape))  # one pose for every frame
+    stats = json.loads((out / "dataset.json").read_text())["motion_statistics"]["train"]["000"]
+    assert stats["speed_mean"] == 0.0 and stats["stopped_share"] == 1.0
+    from PIL import Image
+
+    movers = np.stack([np.asarray(Image.open(f)) > 0 for f in sorted((seq / "motion").glob("*.png"))])
+    assert movers.any(axis=(1, 2)).mean() > 0.5  # traffic in most frames ...
+    assert (movers[1:] != movers[:-1]).any(axis=(1, 2)).mean() > 0.5  # ... and it moves
+    assert main(["check", str(out), "--out", str(tmp_path / "r")]) == 1
+    printed = capsys.readouterr().out
+    assert "the camera stands still and only the scene moves" in printed
+    saved = json.loads((tmp_path / "r" / "check.json").read_text())["sequences"][0]
+    assert saved["geometry"]["pairs"] == 23 and saved["geometry"]["still"] == 23
+    assert saved["static_share"] < 0.9  # grey levels alone see the traffic move: without the geometry it passes
+    assert check_data(out, geometry=False).ok

@@ -210,7 +210,7 @@ def test_dataset_json_records_the_motion(tmp_path):
 
 @pytest.mark.parametrize("value", ["sideways", "", 1, None])
 def test_bad_ego_motion_is_one_error(value, tmp_path):
-    with pytest.raises(ValueError, match="synth ego_motion must be one of varied, straight, got"):
+    with pytest.raises(ValueError, match="synth ego_motion must be one of varied, straight, parked, got"):
         generate(tmp_path / "out", SynthConfig.preset("tiny", ego_motion=value))
     assert not (tmp_path / "out").exists()
 
@@ -218,5 +218,5 @@ def test_bad_ego_motion_is_one_error(value, tmp_path):
 def test_bad_ego_motion_on_the_command_line(tmp_path, capsys):
     assert main(["synth", "--out", str(tmp_path / "x"), "--synth.ego_motion", "zigzag"]) == 2
     err = capsys.readouterr().err
-    assert "ego_motion must be one of varied, straight, got 'zigzag'" in err and "Traceback" not in err
+    assert "ego_motion must be one of varied, straight, parked, got 'zigzag'" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()

@@ -9,7 +9,7 @@ __all__ = ["EGO_MOTIONS", "MAX_TRAFFIC", "SPLITS", "SynthConfig", "max_traffic",
 
 SPLITS = ("train", "val", "test")
 # How the camera drives (see SynthConfig.ego_motion).
-EGO_MOTIONS = ("varied", "straight")
+EGO_MOTIONS = ("varied", "straight", "parked")
 
 # Normalised KITTI-like intrinsics (fx/W, fy/H at 1242x375: 0.58, 1.92), principal point at the centre.
 KITTI_FX_NORM = 0.58
@@ -83,7 +83,9 @@ class SynthConfig:
             a winding road (bends of about 35-65 m radius at ``curvature`` 1, heading within 34
             degrees), cruising at 0.5-1.5 x ``speed`` with braking, accelerating and stops of 3-6
             frames, and lane changes and back (:mod:`dipe.synth.motion`); its draws come from a
-            generator of their own. Any other value is an error.
+            generator of their own. ``"parked"``: the camera stands in its lane and never moves while
+            the traffic passes; footage nothing can be learnt from, which ``dipe check`` must refuse.
+            Any other value is an error.
     """
 
     seed: int = 0

@@ -305,14 +305,15 @@ def _oncoming_car(
 ) -> MovingCar:
     """A car in the oncoming lane that is 42 m ahead of the camera at (fractional) frame ``start``."""
     v = rng.uniform(0.7, 1.3)
+    ego_speed = 0.0 if config.ego_motion == "parked" else config.speed  # before the first frame and after the last
     z_start = (
         float(
             np.interp(
                 start,
                 t,
                 cam_z,
-                left=cam_z[0] + start * config.speed,
-                right=cam_z[-1] + (start - t[-1]) * config.speed,
+                left=cam_z[0] + start * ego_speed,
+                right=cam_z[-1] + (start - t[-1]) * ego_speed,
             )
         )
         + 42.0
@@ -444,8 +445,22 @@ def build_scene(
         )
         t = np.arange(n_frames, dtype=np.float64)
         return _street(config, n_frames, rng, traffic_rng, drive.road, _drive_camera(drive), drive.z, t, drive)
-    road, camera, z, t = _straight_camera(config, n_frames, rng)
+    if config.ego_motion == "parked":
+        road, camera, z, t = _parked_camera(config, n_frames)
+    else:
+        road, camera, z, t = _straight_camera(config, n_frames, rng)
     return _street(config, n_frames, rng, traffic_rng, road, camera, z, t, None)
+
+
+def _parked_camera(config: SynthConfig, n_frames: int):
+    """Road and camera of ``ego_motion: parked``: a straight road and one pose for every frame (no wobble:
+    a camera that stands still has no parallax at all, which is what the data check must recognise)."""
+    road = Road(np.zeros(0), np.zeros(0), np.zeros(0))
+    t = np.arange(n_frames, dtype=np.float64)
+    z = np.zeros(n_frames)
+    centres = np.tile([LANE, -config.camera_height, 0.0], (n_frames, 1))
+    rotations = np.repeat(np.eye(3)[None], n_frames, axis=0)
+    return road, CameraPath(centres, rotations), z, t
 
 
 def _drive_camera(drive: Drive) -> CameraPath:
