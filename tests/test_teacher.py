@@ -131,3 +131,84 @@ def _config(root, tmp_path):
     from dipe.config import load_config
 
     return load_config(None, tiny_overrides(root, tmp_path / "run"))
+
+
+def test_the_prior_takes_rotation_and_direction_from_two_views_and_the_length_from_the_network():
+    """By hand: the network says 'no rotation, 2 m forward'; two views say '10 degrees, towards (3, 0, 4)'.
+    The pose is the prior's rotation and 2 * 0.8 = 1.6 m along (0.6, 0, 0.8)."""
+    from dipe.teacher import pose_on_prior
+
+    net = _T(0.0, (0.0, 0.0, 2.0))
+    prior = _T(10.0, (3.0, 0.0, 4.0))
+    T = pose_on_prior(net[None], prior[None], torch.tensor([True]))[0]
+    assert torch.allclose(T[:3, :3], prior[:3, :3], atol=1e-12)
+    assert torch.allclose(T[:3, 3], torch.tensor([0.96, 0.0, 1.28], dtype=torch.float64), atol=1e-6)
+    assert torch.equal(T[3], torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64))
+    # The network's rotation is a residual on the prior's: R = R_net R_prior.
+    T2 = pose_on_prior(_T(5.0, (0.0, 0.0, 2.0))[None], prior[None], torch.tensor([True]))[0]
+    assert torch.allclose(T2[:3, :3], _T(15.0)[:3, :3], atol=1e-12)
+    # Where two views could not decide, the network's pose stands.
+    kept = pose_on_prior(net[None], prior[None], torch.tensor([False]))[0]
+    assert torch.equal(kept, net)
+
+
+def test_the_prior_passes_gradient_only_to_the_length_along_its_direction():
+    from dipe.teacher import pose_on_prior
+
+    net = _T(3.0, (0.2, -0.1, 1.0)).requires_grad_(True)
+    prior = _T(10.0, (0.0, 0.0, 5.0))
+    pose_on_prior(net[None, None], prior[None, None], torch.ones(1, 1, dtype=torch.bool))[0, 0, :3, 3].sum().backward()
+    assert net.grad[:3, 3].tolist() == pytest.approx([0.0, 0.0, 1.0])  # x and y of t_net do not matter
+    with pytest.raises(ValueError, match="valid must be"):
+        pose_on_prior(net[None], prior[None], torch.ones(2, dtype=torch.bool))
+    with pytest.raises(ValueError, match="pose_prior must be one of"):
+        from dipe.objective import ObjectiveConfig
+
+        ObjectiveConfig(pose_prior="gps")
+
+
+def test_a_training_step_puts_the_network_poses_on_the_prior():
+    from dipe.data.sample import Sample, collate
+    from dipe.models import DepthNet, PoseNet
+    from dipe.objective import ObjectiveConfig
+    from dipe.teacher import pose_on_prior
+    from dipe.training.step import compute_losses
+
+    torch.manual_seed(0)
+    K = torch.tensor([[0.6, 0, 0.5], [0, 1.2, 0.5], [0, 0, 1]])
+    prior = torch.stack([_T(4.0, (0.0, 0.0, -1.0)), _T(-4.0, (0.1, 0.0, 1.0))]).float()
+    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, teacher_T=prior, teacher_valid=torch.tensor([True, False]))
+    batch = collate([s, s])
+    depth, pose = DepthNet(pretrained=False).eval(), PoseNet(pretrained=False).eval()
+    plain = compute_losses(batch, depth, pose, ObjectiveConfig())
+    on = compute_losses(batch, depth, pose, ObjectiveConfig(pose_prior="two_view"))
+    expect = pose_on_prior(plain.T_target_to_source, batch.teacher_T, batch.teacher_valid)
+    assert torch.allclose(on.T_target_to_source, expect, atol=1e-6)
+    assert torch.equal(on.T_target_to_source[:, 1], plain.T_target_to_source[:, 1])  # undecided: the network's
+    assert not torch.allclose(on.T_target_to_source[:, 0], plain.T_target_to_source[:, 0])
+
+
+def test_a_pose_evaluation_on_the_prior_scores_the_corrected_poses():
+    """A turning camera at a steady 1 m per frame forward: a network that only says '1 m forward' is a
+    straight line; put on the true pairs' rotation and direction it is the path itself (ATE 0)."""
+    from dipe.evaluation.pose import evaluate_pose
+
+    N = 12
+    rel = [_T(6.0, (0.0, 0.0, -1.0)).numpy() for _ in range(N - 1)]  # T_{i->i+1}: forward, turning
+    gt = [np.eye(4)]
+    for T in rel:
+        gt.append(gt[-1] @ np.linalg.inv(T))
+    gt = np.stack(gt)
+    pairs = [PairGeometry(True, "", T, 100, 90, 0.9, 6.0, 3.0, 3.0) for T in rel]
+
+    def forward(frames, offsets):
+        T = torch.eye(4).repeat(frames.shape[0], 1, 1, 1)
+        T[..., 2, 3] = -1.0  # T_{i->i+1} of a camera moving forward: the point ahead comes 1 m closer
+        return T
+
+    frames = [torch.zeros(3, 8, 8)] * N
+    alone = evaluate_pose(forward, frames, gt, plot=False)
+    on = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs)
+    assert alone.ate_mean > 0.05 and on.ate_mean < 1e-6
+    with pytest.raises(ValueError, match="one pair geometry per neighbouring pair"):
+        evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs[:-1])

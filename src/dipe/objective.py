@@ -27,6 +27,7 @@ from torch.utils.checkpoint import checkpoint
 from dipe.geometry import disp_to_depth, scale_intrinsics, warp
 from dipe.masks import auto_mask, in_image_mask, min_reprojection_mask, outlier_mask, outlier_mask_over_kept
 from dipe.photometric import photometric_error, smoothness_loss
+from dipe.teacher import POSE_PRIORS
 
 __all__ = [
     "MULTISCALE_MODES",
@@ -99,6 +100,11 @@ class ObjectiveConfig:
             (:func:`dipe.teacher.pose_teacher_loss`, radians) added by the training step when the batch
             carries teacher poses (frame-folder and video data get them from two-view geometry when this
             is above 0); a float >= 0. Default 0.0 (off, the paper).
+        pose_prior: not DiPE: ``"two_view"`` takes each pair's rotation and translation direction from
+            classical two-view geometry and leaves the pose network a residual rotation and the
+            translation's length (:func:`dipe.teacher.pose_on_prior`); frame-folder and video data only,
+            and evaluating such a model needs the same geometry (``dipe fit`` and ``dipe evaluate pose``
+            supply it). ``"none"`` (default, the paper): the network's pose as it is.
     """
 
     outlier_mask: bool = True
@@ -124,6 +130,7 @@ class ObjectiveConfig:
     # intermediates in backward instead of storing them, which cuts the loss's memory by about 3x.
     recompute_errors: bool = False
     pose_teacher_weight: float = 0.0
+    pose_prior: str = "none"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -139,6 +146,8 @@ class ObjectiveConfig:
                 f"objective.outlier_lower/upper must be >= 0 (band mu - l*sigma .. mu + u*sigma), "
                 f"got {self.outlier_lower}, {self.outlier_upper}"
             )
+        if self.pose_prior not in POSE_PRIORS:
+            raise ValueError(f"objective.pose_prior must be one of {POSE_PRIORS}, got {self.pose_prior!r}")
         if self.outlier_statistics not in OUTLIER_STATISTICS:
             raise ValueError(
                 f"objective.outlier_statistics must be one of {OUTLIER_STATISTICS}, got {self.outlier_statistics!r}"

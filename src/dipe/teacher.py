@@ -1,5 +1,6 @@
 """Classical geometry as a teacher for the pose network ("Supervising the new with the old", Klodt &
-Vedaldi, ECCV 2018): not part of DiPE, off unless ``objective.pose_teacher_weight`` is above 0.
+Vedaldi, ECCV 2018): not part of DiPE, off unless ``objective.pose_teacher_weight`` is above 0 or
+``objective.pose_prior`` is ``two_view``.
 
 Two views fix the camera's rotation and the *direction* of its translation, never its length. The teacher
 term therefore pulls the predicted rotation and translation direction towards the two-view ones
@@ -7,6 +8,10 @@ term therefore pulls the predicted rotation and translation direction towards th
 are angles in radians: the rotation's ``||R_pred - R_teacher||_F / sqrt(2)`` (the rotation angle for small
 angles) and the distance between unit translations (the angle between them for small angles). Pairs the
 geometry could not decide carry ``valid = False`` and no loss.
+
+The prior (:func:`pose_on_prior`) goes further and takes the rotation and the direction from the two views
+outright: the pose network then corrects the rotation by a residual and gives only the translation's
+length, the one thing two views cannot know and the photometric loss can.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["pose_teacher_loss"]
+__all__ = ["POSE_PRIORS", "pose_on_prior", "pose_teacher_loss"]
+
+POSE_PRIORS = ("none", "two_view")
 
 
 def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
@@ -44,3 +51,33 @@ def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: flo
     u_teacher = t_teacher / (t_teacher.norm(dim=-1, keepdim=True) + eps)
     direction = (u_pred - u_teacher).norm(dim=-1)
     return ((rot + direction) * w).sum() / w.sum().clamp(min=1.0)
+
+
+def pose_on_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
+    """The network's pose on top of the two-view one: ``R = R_net R_prior`` and ``t = (t_net . u) u``, with
+    ``u`` the prior's unit translation; where the prior is not ``valid`` the network's pose as it is.
+
+    So the network's rotation is a residual on the prior's and its translation only a signed length along
+    the prior's direction. Any leading shape (``[B, S]`` in training, ``[N]`` for a sequence's pairs).
+
+    Args:
+        T_net: ``[..., 4, 4]`` the pose network's ``T_target_to_source``.
+        T_prior: ``[..., 4, 4]`` the two-view ``T_target_to_source`` (its translation's length is ignored).
+        valid: ``[...]`` bool (or 0/1): where the prior holds.
+    """
+    if T_net.shape != T_prior.shape or T_net.shape[-2:] != (4, 4):
+        raise ValueError(f"T_net and T_prior must have one shape [..., 4, 4], got {tuple(T_net.shape)}, "
+                         f"{tuple(T_prior.shape)}")
+    if tuple(valid.shape) != tuple(T_net.shape[:-2]):
+        raise ValueError(f"valid must be {tuple(T_net.shape[:-2])}, got {tuple(valid.shape)}")
+    T_prior = T_prior.to(T_net.dtype)
+    u = T_prior[..., :3, 3]
+    u = u / (u.norm(dim=-1, keepdim=True) + eps)
+    t_net = T_net[..., :3, 3]
+    length = (t_net * u).sum(dim=-1, keepdim=True)
+    on = torch.zeros_like(T_net)
+    on[..., :3, :3] = T_net[..., :3, :3] @ T_prior[..., :3, :3]
+    on[..., :3, 3] = length * u
+    on[..., 3, 3] = 1.0
+    keep = valid.to(torch.bool)[..., None, None]
+    return torch.where(keep, on, T_net)

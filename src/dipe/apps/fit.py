@@ -36,6 +36,7 @@ class FitOptions:
     minutes: float | None = None
     seed: int = 0
     teacher: float = 1.0  # objective.pose_teacher_weight; 0 = the photometric objective alone
+    prior: bool = False  # objective.pose_prior two_view: rotation and direction from two-view geometry
     init: str | None = None  # model.init_from: a checkpoint, model folder or published name
     height: int = 96
     width: int = 320
@@ -71,6 +72,7 @@ def fit_config(options: FitOptions):
         "log.images_every_n_steps": 0,
         "optim.milestones": [10**9],
         "objective.pose_teacher_weight": float(options.teacher),
+        "objective.pose_prior": "two_view" if options.prior else "none",
         "out": str(options.out / "train"),
     }
     if options.minutes is not None:
@@ -141,6 +143,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     report = evaluate_pose(
         est.predict, TargetFrames(ds), gt, mode=est.pose_mode,
         num_frames=est.num_frames if est.pose_mode == "all" else 2, out_dir=out, two_view=pairs,
+        pose_prior=pairs if est.pose_prior == "two_view" else None,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)
@@ -228,7 +231,7 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     from dipe.atomic import atomic_write_text
 
     summary = {"clip": str(options.clip), "steps": result.steps, "train_wall_s": result.train_wall_s,
-               "teacher": options.teacher, "seed": options.seed, "init": options.init, "pose": rows}
+               "teacher": options.teacher, "prior": options.prior, "seed": options.seed, "init": options.init, "pose": rows}
     atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=list) + "\n")
     printer(f"fit: wrote {result.report}")
     return result

@@ -367,6 +367,13 @@ def _pose(args: argparse.Namespace) -> int:
         from dipe.evaluation.two_view_reference import two_view_pairs
 
         two_view = two_view_pairs(images, K_pixels)
+    if estimator.pose_prior == "two_view" and two_view is None:
+        from dipe.cli import UserError
+
+        raise UserError(
+            f"{args.checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
+            "two_view) and needs it to give poses; drop --no-two-view (and install opencv-python-headless)"
+        )
     report = evaluate_pose(
         estimator.predict,
         frames,
@@ -377,6 +384,7 @@ def _pose(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         out_dir=args.out,
         two_view=two_view,
+        pose_prior=two_view if estimator.pose_prior == "two_view" else None,
     )
     print(report.markdown())
     print(

@@ -34,6 +34,11 @@ def register(subparsers) -> None:
         "--teacher", type=float, default=1.0,
         help="weight of the two-view pose teacher (objective.pose_teacher_weight; 0 = photometric loss alone)",
     )
+    p.add_argument(
+        "--prior", action="store_true",
+        help="take each pair's rotation and direction from two-view geometry and learn the rest "
+        "(objective.pose_prior two_view; not DiPE)",
+    )
     p.add_argument("--init", help="start from a checkpoint, a model folder or a published model (model.init_from)")
     p.add_argument("--height", type=int, default=96)
     p.add_argument("--width", type=int, default=320)
@@ -50,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "fit" / (args.clip.stem or "clip")
     options = FitOptions(
         clip=args.clip, out=out, poses=args.poses, steps=args.steps, minutes=args.minutes, seed=args.seed,
-        teacher=args.teacher, init=args.init, height=args.height, width=args.width, batch_size=args.batch_size,
+        teacher=args.teacher, prior=args.prior, init=args.init, height=args.height, width=args.width, batch_size=args.batch_size,
         overrides=overrides_of(args),
     )
     result = run_fit(options)

@@ -35,6 +35,7 @@ __all__ = [
     "chain_relative_poses",
     "evaluate_pose",
     "plot_trajectory",
+    "poses_on_two_view",
     "reference_snippet_ates",
     "snippet_ates",
     "window_offsets",
@@ -91,6 +92,15 @@ def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dic
         ates = snippet_ates(gt_snips, np.repeat(snippet[None], len(gt_snips), axis=0))
         out[name] = (float(np.mean(ates)), float(np.std(ates)))
     return out
+
+
+def poses_on_two_view(T: np.ndarray, pairs: Sequence) -> np.ndarray:
+    """``T_{i->i+1}`` of the network put on each pair's two-view pose (undecided pairs: the network's)."""
+    from dipe.teacher import pose_on_prior
+
+    prior = torch.from_numpy(np.stack([np.asarray(p.T, dtype=np.float64) for p in pairs]))
+    valid = torch.tensor([bool(p.ok) for p in pairs])
+    return pose_on_prior(torch.from_numpy(T), prior, valid).numpy()
 
 
 class _FrameCache:
@@ -222,6 +232,7 @@ def evaluate_pose(
     out_dir: str | Path | None = None,
     plot: bool = True,
     two_view: Sequence | None = None,
+    pose_prior: Sequence | None = None,
 ) -> PoseReport:
     """Evaluate a pose network on one sequence, beside zero motion, constant velocity and (when
     ``two_view`` is given) classical two-view geometry.
@@ -232,10 +243,15 @@ def evaluate_pose(
         mode, num_frames: the pose network's ("pairs", 2) or ("all", 3 | 5).
         two_view: :class:`dipe.two_view.PairGeometry` of each pair ``(i, i+1)`` (``N - 1``), from
             :func:`dipe.evaluation.two_view_reference.two_view_pairs`; ``None`` leaves the reference out.
+        pose_prior: the same pairs for a network trained with ``objective.pose_prior: two_view`` ("pairs"
+            mode): its poses are put on them (:func:`dipe.teacher.pose_on_prior`) before anything is scored.
     """
     check_pose_mode(mode, num_frames)
     gt_poses = np.asarray(gt_poses, dtype=np.float64)
     N = len(frames)
+    if pose_prior is not None and (mode != "pairs" or len(pose_prior) != N - 1):
+        raise ValueError(f"pose_prior needs a 'pairs' network and one pair geometry per neighbouring pair "
+                         f"({N - 1}); got mode {mode!r} and {len(pose_prior)}")
     if gt_poses.shape != (N, 4, 4):
         raise ValueError(f"need one ground-truth pose [4, 4] per frame: {N} frames, poses {gt_poses.shape}")
     if N < max(snippet_length, num_frames):
@@ -245,6 +261,8 @@ def evaluate_pose(
 
     if mode == "pairs":
         T = _run(predict_fn, [[i, i + 1] for i in range(N - 1)], (0, 1), cache, batch_size)[:, 0]
+        if pose_prior is not None:
+            T = poses_on_two_view(T, pose_prior)
         traj = chain_relative_poses(T)
         pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
     else:

@@ -245,6 +245,9 @@ class PoseEstimator(_Estimator):
         self.pose_mode = config.model.pose_mode
         self.num_frames = len(config.data.offsets)
         self.offsets = tuple(config.data.offsets)
+        # "two_view": the network's poses are corrections to two-view geometry's, which the caller supplies
+        # (dipe.evaluation.pose.evaluate_pose(pose_prior=...)); alone they are not a camera motion
+        self.pose_prior = config.objective.pose_prior
 
     @torch.no_grad()
     def predict(self, frames: Tensor, offsets: tuple[int, ...] | None = None) -> Tensor:

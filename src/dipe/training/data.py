@@ -161,13 +161,18 @@ def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
     """Construct and validate both splits up front, so that bad paths fail before any training."""
     d = config.data
     train = build_dataset(d.dataset, d.root, d.train_split, d.offsets, d.height, d.width, d.options)
-    if config.objective.pose_teacher_weight > 0:
+    prior = config.objective.pose_prior != "none"
+    if config.objective.pose_teacher_weight > 0 or prior:
         from dipe.data.teacher import TwoViewTeacher
 
         train = TwoViewTeacher(train)
     val = None
     if with_val and d.val_split:
         val = build_dataset(d.dataset, d.root, d.val_split, d.offsets, d.height, d.width, d.options)
+        if prior:  # the validation loss of a model with the prior needs its poses too
+            from dipe.data.teacher import TwoViewTeacher
+
+            val = TwoViewTeacher(val)
         val = fixed_subset(val, d.val_max_samples)
     return RunDatasets(train=train, val=val)
 

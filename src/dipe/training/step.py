@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from dipe.data.sample import Batch
 from dipe.objective import ObjectiveConfig, ObjectiveOutput, dipe_objective, image_pyramid
-from dipe.teacher import pose_teacher_loss
+from dipe.teacher import pose_on_prior, pose_teacher_loss
 
 __all__ = ["StepOutput", "compute_losses"]
 
@@ -62,6 +62,8 @@ def compute_losses(
     with torch.autocast(device_type=batch.frames.device.type, enabled=False):
         disps32 = [d.float() for d in disps]
         T = pose.T_target_to_source.float()
+        if config.pose_prior == "two_view" and batch.teacher_T is not None:
+            T = pose_on_prior(T, batch.teacher_T, batch.teacher_valid)
         pyramid = image_pyramid(batch.frames.float(), config.num_scales)
         objective = objective_fn(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
         loss, teacher = objective.loss, None

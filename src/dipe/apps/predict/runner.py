@@ -191,9 +191,17 @@ class _Runner:
                 T_next = relative_poses(pose_model, pose_frames, self.batch_size)
             except ValueError as exc:  # a video shorter than the pose network's window
                 raise InputError(str(exc)) from None
+            pairs = self.two_view_pairs(greys)
+            if getattr(pose_model, "pose_prior", "none") == "two_view":
+                from dipe.evaluation.pose import poses_on_two_view
+
+                if pairs is None:
+                    raise InputError("this pose network corrects two-view geometry (objective.pose_prior) "
+                                     "and needs OpenCV: pip install opencv-python-headless")
+                T_next = poses_on_two_view(T_next, pairs)
             poses = chain_relative_poses(T_next)
             poses[:, :3, 3] *= scale
-            reference = self.two_view_path(greys, poses)
+            reference = self.two_view_path(pairs, poses)
             files = write_trajectory(
                 stage, item.stem, poses, info.fps, metric=self.camera_height is not None, reference=reference
             )
@@ -208,21 +216,26 @@ class _Runner:
         self.report.frames += results
         self.report.videos.append(video)
 
-    def two_view_path(self, greys: list[np.ndarray], poses: np.ndarray) -> np.ndarray | None:
-        """The classical two-view camera path of the same frames, for the trajectory picture: each pair's
-        unit step scaled to the learnt path's mean step (two views fix no length); None without OpenCV
-        (one line says so)."""
-        from dipe.evaluation.pose import chain_relative_poses
-        from dipe.two_view import K_pixels_from_norm, TwoViewUnavailable, chain_pairs, sequence_geometry
+    def two_view_pairs(self, greys: list[np.ndarray]) -> list | None:
+        """Two-view geometry of each neighbouring pair of the frames; None without OpenCV (one line says so)."""
+        from dipe.two_view import K_pixels_from_norm, TwoViewUnavailable, sequence_geometry
 
         if len(greys) < 2:
             return None
         h, w = greys[0].shape
-        K = K_pixels_from_norm(self.K_norm, w, h)
         try:
-            pairs = sequence_geometry(greys, K)
+            return sequence_geometry(greys, K_pixels_from_norm(self.K_norm, w, h))
         except TwoViewUnavailable as exc:
             self.warn(str(exc))
+            return None
+
+    def two_view_path(self, pairs: list | None, poses: np.ndarray) -> np.ndarray | None:
+        """The classical two-view camera path, for the trajectory picture: each pair's unit step scaled to
+        the learnt path's mean step (two views fix no length)."""
+        from dipe.evaluation.pose import chain_relative_poses
+        from dipe.two_view import chain_pairs
+
+        if pairs is None:
             return None
         steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
         return chain_relative_poses(chain_pairs(pairs, np.full(len(pairs), float(np.mean(steps)))))
