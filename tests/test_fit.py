@@ -58,7 +58,9 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
             "--data.options.cache", str(tmp_path / "cache"), "--data.options.val_fraction", "0.2"]
     assert main(argv) == 0
     summary = json.loads((out / "fit.json").read_text())
-    assert summary["steps"] == 2 and summary["teacher"] == 1.0
+    assert summary["steps"] == 2 and summary["teacher"] == 1.0 and summary["prior"] is True
+    config = (out / "train" / "config.yaml").read_text()
+    assert "pose_prior: two_view" in config
     rows = {r["frames"].split(" (")[0]: r for r in summary["pose"]}
     assert set(rows) == {"all frames", "training frames", "held-out tail"}
     for r in rows.values():

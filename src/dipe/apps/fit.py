@@ -3,7 +3,7 @@
 The steps, each a library call: the data check (stops here, before any training, when the footage cannot
 teach depth; :func:`dipe.apps.check.run_check`); training on the clip (:func:`dipe.training.run.train`,
 the last ``data.options.val_fraction`` of the clip held out), by default with classical two-view geometry
-as the pose network's teacher (``objective.pose_teacher_weight``); with ground-truth poses, the pose
+as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``); with ground-truth poses, the pose
 evaluation beside zero motion, constant velocity and two-view geometry over the whole clip, its training
 part and its held-out tail; predictions (depth video, trajectory beside the two-view one, a point cloud of
 the middle frame); ``OUT/report.html``.
@@ -36,7 +36,7 @@ class FitOptions:
     minutes: float | None = None
     seed: int = 0
     teacher: float = 1.0  # objective.pose_teacher_weight; 0 = the photometric objective alone
-    prior: bool = False  # objective.pose_prior two_view: rotation and direction from two-view geometry
+    prior: bool = True  # objective.pose_prior two_view: rotation and direction from two-view geometry
     init: str | None = None  # model.init_from: a checkpoint, model folder or published name
     height: int = 96
     width: int = 320

@@ -35,9 +35,9 @@ def register(subparsers) -> None:
         help="weight of the two-view pose teacher (objective.pose_teacher_weight; 0 = photometric loss alone)",
     )
     p.add_argument(
-        "--prior", action="store_true",
-        help="take each pair's rotation and direction from two-view geometry and learn the rest "
-        "(objective.pose_prior two_view; not DiPE)",
+        "--prior", action=argparse.BooleanOptionalAction, default=True,
+        help="take each pair's rotation and direction from two-view geometry and learn the step's length and a "
+        "rotation correction (objective.pose_prior two_view; not DiPE); --no-prior: the network's own pose",
     )
     p.add_argument("--init", help="start from a checkpoint, a model folder or a published model (model.init_from)")
     p.add_argument("--height", type=int, default=96)
