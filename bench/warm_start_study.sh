@@ -8,6 +8,7 @@
 #     bash bench/warm_start_study.sh                        # everything, resumable: rerun after a stop
 #     WARM_STEPS=1000 bash bench/warm_start_study.sh        # skip the probe's choice of the warm-start length
 #     PARALLEL=1 bash bench/warm_start_study.sh              # the densities side by side, cores shared out
+#     CROSS_WARM_SEEDS=0,1,2 bash bench/warm_start_study.sh  # arm seeds after the first only from these
 #
 # The protocol is docs/results.md's dose-response study ("When does the outlier mask help?"): demo preset
 # (160x64, batch 8, fp32 on a CPU), the full test split, warm starts are baselines from scratch (auto-mask
@@ -24,7 +25,8 @@
 # 2. Warm starts: seeds WARM_SEEDS at each density, WARM_STEPS steps each.
 # 3. Arms, crossed: baseline and outlier, ARM_STEPS steps, every warm start x every seed of ARM_SEEDS
 #    (dipe ablate --init-seeds); 5 warm starts x 2 arm seeds holds both the one-arm-seed-per-warm-start table
-#    (arm seed 0) and a 3 x 2 block (warm starts 0-2).
+#    (arm seed 0) and a 3 x 2 block (warm starts 0-2). CROSS_WARM_SEEDS=0,1,2 runs only those: the second arm
+#    seed from warm starts 0-2 alone (16 runs instead of 20); the variance split reads that 3 x 2 block.
 # 4. The table over both densities (per pair, mean, interval, warm-start share), the warm starts' test
 #    AbsRel, the machine and the wall time.
 #
@@ -38,6 +40,7 @@ OUT=${OUT:-runs/warm_start_study}
 TRAFFIC=${TRAFFIC:-1,4}
 WARM_SEEDS=${WARM_SEEDS:-0,1,2,3,4}
 ARM_SEEDS=${ARM_SEEDS:-0,1}
+CROSS_WARM_SEEDS=${CROSS_WARM_SEEDS:-$WARM_SEEDS}  # the warm starts that get every arm seed; the rest get the first
 PROBE_STEPS=${PROBE_STEPS:-1500}
 ARM_STEPS=${ARM_STEPS:-100}
 TOLERANCE=${TOLERANCE:-2}  # % of the validation AbsRel per 100 steps
@@ -124,11 +127,23 @@ for x in "${DENSITIES[@]}"; do
     --seeds "$WARM_SEEDS" --steps "$WARM_STEPS" --data "$OUT/data/traffic$x" --out "$OUT/warm/traffic$x"
 done
 settle
+IFS=, read -ra ARMS <<< "$ARM_SEEDS"
+FIRST_ARM=${ARMS[0]}
+OTHER_ARMS=$(IFS=,; echo "${ARMS[*]:1}")
+# the first arm seed from every warm start, then the others from CROSS_WARM_SEEDS, into one folder
+arms_of() {
+  local x=$1 inits seeds
+  for pass in first others; do
+    if [[ $pass == first ]]; then inits=$WARM_SEEDS; seeds=$FIRST_ARM; else inits=$CROSS_WARM_SEEDS; seeds=$OTHER_ARMS; fi
+    [[ -n "$seeds" ]] || continue
+    dipe ablate "${COMMON[@]}" --minutes 60 --synth.traffic "$x" --variants baseline,outlier \
+      --steps "$ARM_STEPS" --init-seeds "$inits" --seeds "$seeds" \
+      --init "$OUT/warm/traffic$x/baseline/seed{init_seed}/train/checkpoints/last.ckpt" \
+      --data "$OUT/data/traffic$x" --trainer.auto_mask_warmup_steps 0 --drop-checkpoints --out "$OUT/arms/traffic$x"
+  done
+}
 for x in "${DENSITIES[@]}"; do
-  each arms dipe ablate "${COMMON[@]}" --minutes 60 --synth.traffic "$x" --variants baseline,outlier \
-    --steps "$ARM_STEPS" --init-seeds "$WARM_SEEDS" --seeds "$ARM_SEEDS" \
-    --init "$OUT/warm/traffic$x/baseline/seed{init_seed}/train/checkpoints/last.ckpt" \
-    --data "$OUT/data/traffic$x" --trainer.auto_mask_warmup_steps 0 --drop-checkpoints --out "$OUT/arms/traffic$x"
+  each arms arms_of "$x"
 done
 settle
 

@@ -249,6 +249,9 @@ def test_variance_split_on_a_hand_made_table():
     assert variance_split({(0, 0): 0.1, (1, 1): 0.2, (2, 2): 0.3}) is None
     partial = variance_split({**ADDITIVE, (0, 5): 0.3})
     assert partial.arm_seeds == 2 and partial.var_warm == pytest.approx(0.01)
+    # five warm starts with arm seed 0, three of them with arm seed 1 too: the 3 x 2 block is analysed
+    five = variance_split({**ADDITIVE, (3, 0): 0.5, (4, 0): -0.2})
+    assert (five.warm_starts, five.arm_seeds) == (3, 2) and five.var_warm == pytest.approx(0.01)
 
 
 def test_crossed_interval_is_over_the_warm_starts():

@@ -205,11 +205,17 @@ def variance_split(differences: Mapping[tuple[int, int], float]) -> SeedSplit | 
     seeds as nested in the warm starts instead pools ``S`` and ``E`` into one within-warm-start term; the
     shares are the same up to how ``S`` is estimated.)
 
-    Only a complete table is analysed: the arm seeds every warm start has. None when fewer than two warm
-    starts or two arm seeds remain (one arm seed per warm start cannot separate the two).
+    Only a complete table is analysed: the arm seeds shared by every warm start that has more than one, and
+    the warm starts that have all of them (so 5 warm starts with arm seed 0, three of them also with arm seed
+    1, give the 3 x 2 block). None when fewer than two warm starts or two arm seeds remain (one arm seed per
+    warm start cannot separate the two).
     """
-    warm = sorted({j for j, _ in differences})
-    seeds = sorted(set.intersection(*({k for j2, k in differences if j2 == j} for j in warm))) if warm else []
+    seeds_of: dict[int, set[int]] = {}
+    for j, k in differences:
+        seeds_of.setdefault(j, set()).add(k)
+    several = [ks for ks in seeds_of.values() if len(ks) > 1]
+    seeds = sorted(set.intersection(*several)) if several else []
+    warm = sorted(j for j, ks in seeds_of.items() if set(seeds) <= ks)
     a, b = len(warm), len(seeds)
     if a < 2 or b < 2:
         return None
