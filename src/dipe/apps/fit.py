@@ -3,9 +3,9 @@
 The steps, each a library call: the data check (stops here, before any training, when the footage cannot
 teach depth; :func:`dipe.apps.check.run_check`); training on the clip (:func:`dipe.training.run.train`,
 the last ``data.options.val_fraction`` of the clip held out), by default with classical two-view geometry
-as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``); with ground-truth poses, the pose
-evaluation beside zero motion, constant velocity and two-view geometry over the whole clip, its training
-part and its held-out tail; predictions (depth video, trajectory beside the two-view one, a point cloud of
+as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``);
+with ground-truth poses, the pose evaluation beside zero motion, constant velocity and two-view geometry
+over the whole clip, its training part and its held-out tail; predictions (depth video, trajectory beside the two-view one, a point cloud of
 the middle frame); ``OUT/report.html``.
 """
 
@@ -143,7 +143,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     report = evaluate_pose(
         est.predict, TargetFrames(ds), gt, mode=est.pose_mode,
         num_frames=est.num_frames if est.pose_mode == "all" else 2, out_dir=out, two_view=pairs,
-        pose_prior=pairs if est.pose_prior == "two_view" else None,
+        pose_prior=pairs if getattr(est, "pose_prior", "none") == "two_view" else None,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)
@@ -231,7 +231,8 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     from dipe.atomic import atomic_write_text
 
     summary = {"clip": str(options.clip), "steps": result.steps, "train_wall_s": result.train_wall_s,
-               "teacher": options.teacher, "prior": options.prior, "seed": options.seed, "init": options.init, "pose": rows}
+               "teacher": options.teacher, "prior": options.prior, "seed": options.seed, "init": options.init,
+               "pose": rows}
     atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=list) + "\n")
     printer(f"fit: wrote {result.report}")
     return result

@@ -367,7 +367,8 @@ def _pose(args: argparse.Namespace) -> int:
         from dipe.evaluation.two_view_reference import two_view_pairs
 
         two_view = two_view_pairs(images, K_pixels)
-    if estimator.pose_prior == "two_view" and two_view is None:
+    on_prior = getattr(estimator, "pose_prior", "none") == "two_view"  # an ONNX or stand-in estimator has none
+    if on_prior and two_view is None:
         from dipe.cli import UserError
 
         raise UserError(
@@ -384,7 +385,7 @@ def _pose(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         out_dir=args.out,
         two_view=two_view,
-        pose_prior=two_view if estimator.pose_prior == "two_view" else None,
+        pose_prior=two_view if on_prior else None,
     )
     print(report.markdown())
     print(

@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "fit" / (args.clip.stem or "clip")
     options = FitOptions(
         clip=args.clip, out=out, poses=args.poses, steps=args.steps, minutes=args.minutes, seed=args.seed,
-        teacher=args.teacher, prior=args.prior, init=args.init, height=args.height, width=args.width, batch_size=args.batch_size,
+        teacher=args.teacher, prior=args.prior, init=args.init, height=args.height, width=args.width,
+        batch_size=args.batch_size,
         overrides=overrides_of(args),
     )
     result = run_fit(options)
