@@ -5,8 +5,8 @@ teach depth; :func:`dipe.apps.check.run_check`); training on the clip (:func:`di
 the last ``data.options.val_fraction`` of the clip held out), by default with classical two-view geometry
 as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``);
 with ground-truth poses, the pose evaluation beside zero motion, constant velocity and two-view geometry
-over the whole clip, its training part and its held-out tail; predictions (depth video, trajectory beside the two-view one, a point cloud of
-the middle frame); ``OUT/report.html``.
+over the whole clip, its training part and its held-out tail; predictions (depth video, trajectory beside
+the two-view one, a point cloud of the middle frame); ``OUT/report.html``.
 """
 
 from __future__ import annotations
