@@ -130,7 +130,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     from dipe.data.frames import TargetFrames
     from dipe.evaluation.pose import evaluate_pose
     from dipe.evaluation.two_view_reference import K_pixels_from_norm, two_view_pairs
-    from dipe.inference import PoseEstimator
+    from dipe.inference import PoseEstimator, needs_two_view
 
     seq, decoded = ds.sequences[0], ds.videos[0]
     poses = read_poses(options.poses)
@@ -143,7 +143,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     report = evaluate_pose(
         est.predict, TargetFrames(ds), gt, mode=est.pose_mode,
         num_frames=est.num_frames if est.pose_mode == "all" else 2, out_dir=out, two_view=pairs,
-        pose_prior=pairs if getattr(est, "pose_prior", "none") == "two_view" else None,
+        pose_prior=pairs if needs_two_view(est) else None,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)

@@ -367,7 +367,9 @@ def _pose(args: argparse.Namespace) -> int:
         from dipe.evaluation.two_view_reference import two_view_pairs
 
         two_view = two_view_pairs(images, K_pixels)
-    on_prior = getattr(estimator, "pose_prior", "none") == "two_view"  # an ONNX or stand-in estimator has none
+    from dipe.inference import needs_two_view
+
+    on_prior = needs_two_view(estimator)
     if on_prior and two_view is None:
         from dipe.cli import UserError
 

@@ -13,7 +13,7 @@ from dipe.inference.checkpoint import (
     read_checkpoint,
     resolve_device,
 )
-from dipe.inference.estimators import DepthEstimator, PoseEstimator
+from dipe.inference.estimators import DepthEstimator, PoseEstimator, needs_two_view
 from dipe.inference.images import DepthModel, DepthPrediction, infer_disparities, predict_images, to_image_batch
 from dipe.inference.sequence import relative_poses, sequence_poses
 
@@ -26,6 +26,7 @@ __all__ = [
     "check_inference_overrides",
     "infer_disparities",
     "load_checkpoint",
+    "needs_two_view",
     "predict_images",
     "read_checkpoint",
     "relative_poses",

@@ -32,7 +32,7 @@ from dipe.inference.checkpoint import load_checkpoint, resolve_device
 from dipe.inference.images import DepthPrediction, predict_images
 from dipe.inference.sequence import sequence_poses
 
-__all__ = ["DepthEstimator", "PoseEstimator"]
+__all__ = ["DepthEstimator", "PoseEstimator", "needs_two_view"]
 
 _E = TypeVar("_E", bound="_Estimator")
 
@@ -290,3 +290,9 @@ class PoseEstimator(_Estimator):
             poses.
         """
         return sequence_poses(self, images, batch_size)
+
+
+def needs_two_view(pose_model: object) -> bool:
+    """Whether a pose model's outputs are corrections to two-view geometry (``objective.pose_prior:
+    two_view``) that the caller must put on the pairs' geometry; an ONNX or stand-in model never is."""
+    return getattr(pose_model, "pose_prior", "none") == "two_view"

@@ -192,7 +192,9 @@ class _Runner:
             except ValueError as exc:  # a video shorter than the pose network's window
                 raise InputError(str(exc)) from None
             pairs = self.two_view_pairs(greys)
-            if getattr(pose_model, "pose_prior", "none") == "two_view":
+            from dipe.inference import needs_two_view
+
+            if needs_two_view(pose_model):
                 from dipe.evaluation.pose import poses_on_two_view
 
                 if pairs is None:
