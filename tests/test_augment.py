@@ -66,6 +66,27 @@ def test_flip_is_exact_and_an_involution():
         assert torch.allclose(a, b, atol=1e-6)
 
 
+def test_flip_mirrors_the_teacher_poses_as_it_mirrors_the_cameras():
+    # The teacher's T_{target->source} are relative poses of the sample's cameras: after a flip they must
+    # be the relative poses of the flipped cameras, or a flipped sample's prior turns the wrong way.
+    s = _sample(1)
+    P = s.poses.double()
+
+    def relative(P):
+        T = torch.stack([torch.linalg.inv(P[i]) @ P[0] for i in (1, 2)])
+        T[:, :3, 3] /= T[:, :3, 3].norm(dim=-1, keepdim=True)
+        return T
+
+    s = s.with_(teacher_T=relative(P).float(), teacher_valid=torch.tensor([True, False]))
+    f = flip_sample(s)
+    assert torch.allclose(f.teacher_T.double(), relative(f.poses.double()), atol=1e-5)
+    # A yaw of +a becomes -a and a step to the right one to the left; the validity does not change.
+    assert torch.allclose(f.teacher_T[:, 0, 2], -s.teacher_T[:, 0, 2], atol=1e-6)
+    assert torch.allclose(f.teacher_T[:, 0, 3], -s.teacher_T[:, 0, 3], atol=1e-6)
+    assert torch.equal(f.teacher_valid, s.teacher_valid)
+    assert torch.allclose(flip_sample(f).teacher_T, s.teacher_T, atol=1e-6)
+
+
 class _Fixed(torch.utils.data.Dataset):
     def __len__(self):
         return 4

@@ -91,10 +91,13 @@ _MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=torch.float64))
 
 
 def flip_sample(sample: Sample) -> Sample:
-    """Mirror a sample left-right: frames, ``frames_aug``, depth, motion, ``cx`` and the poses.
+    """Mirror a sample left-right: frames, ``frames_aug``, depth, motion, ``cx``, the poses and the
+    two-view teacher's poses.
 
     Poses ``P`` (camera-to-world ``[F, 4, 4]``) become ``S P S`` with ``S = diag(-1, 1, 1, 1)``: the mirrored
-    world seen by mirrored cameras, so relative motions stay rigid and consistent with the images.
+    world seen by mirrored cameras, so relative motions stay rigid and consistent with the images. The
+    teacher's relative poses ``T`` (measured on the unmirrored frames) become ``S T S`` for the same reason:
+    left unmirrored, a flipped sample's prior would turn the wrong way.
     """
 
     def hflip(x: Tensor | None) -> Tensor | None:
@@ -104,6 +107,10 @@ def flip_sample(sample: Sample) -> Sample:
     if poses is not None:
         S = _MIRROR.to(poses.dtype)
         poses = S @ poses @ S
+    teacher_T = sample.teacher_T
+    if teacher_T is not None:
+        S = _MIRROR.to(teacher_T.dtype)
+        teacher_T = S @ teacher_T @ S
     return sample.with_(
         frames=hflip(sample.frames),
         frames_aug=hflip(sample.frames_aug),
@@ -111,6 +118,7 @@ def flip_sample(sample: Sample) -> Sample:
         motion=hflip(sample.motion),
         K_norm=flip_intrinsics(sample.K_norm),
         poses=poses,
+        teacher_T=teacher_T,
     )
 
 
