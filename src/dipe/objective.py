@@ -105,6 +105,10 @@ class ObjectiveConfig:
             translation's length (:func:`dipe.teacher.pose_on_prior`); frame-folder and video data only,
             and evaluating such a model needs the same geometry (``dipe fit`` and ``dipe evaluate pose``
             supply it). ``"none"`` (default, the paper): the network's pose as it is.
+        sparse_depth_weight: not DiPE: the weight of the sparse depth term
+            (:func:`dipe.teacher.sparse_depth_loss`: the full-resolution depth's scale-free log error at the
+            target's triangulated two-view tracks) added by the training step; frame-folder and video data
+            get the points from two-view geometry when this is above 0; a float >= 0. Default 0.0 (off).
     """
 
     outlier_mask: bool = True
@@ -131,6 +135,7 @@ class ObjectiveConfig:
     recompute_errors: bool = False
     pose_teacher_weight: float = 0.0
     pose_prior: str = "none"
+    sparse_depth_weight: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -161,7 +166,7 @@ class ObjectiveConfig:
                 f"need 0 < objective.min_depth < objective.max_depth, got {self.min_depth}, {self.max_depth}"
             )
         for name in ("scale_factor", "photometric_weight", "smoothness_weight", "smoothness_factor",
-                     "pose_teacher_weight"):
+                     "pose_teacher_weight", "sparse_depth_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"objective.{name} must be >= 0, got {getattr(self, name)}")
 

@@ -12,6 +12,11 @@ geometry could not decide carry ``valid = False`` and no loss.
 The prior (:func:`pose_on_prior`) goes further and takes the rotation and the direction from the two views
 outright: the pose network then corrects the rotation by a residual and gives only the translation's
 length, the one thing two views cannot know and the photometric loss can.
+
+The sparse depth term (:func:`sparse_depth_loss`, ``objective.sparse_depth_weight``) is the same idea for
+depth: the two views' inlier tracks, triangulated (:class:`dipe.two_view.SparseDepth`), give the depth of a
+few hundred points per frame up to one scale, and the term pulls the predicted depth's *shape* at those
+points towards them, never its scale.
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["POSE_PRIORS", "pose_on_prior", "pose_teacher_loss"]
+__all__ = ["POSE_PRIORS", "pose_on_prior", "pose_teacher_loss", "sparse_depth_loss"]
 
 POSE_PRIORS = ("none", "two_view")
 
@@ -81,3 +87,42 @@ def pose_on_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e
     on[..., 3, 3] = 1.0
     keep = valid.to(torch.bool)[..., None, None]
     return torch.where(keep, on, T_net)
+
+
+def sparse_depth_loss(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
+    """Scale-free error of the predicted depth at tracked points: per image the mean of
+    ``|r_i - median_j r_j|`` over its valid points, ``r_i = log D(uv_i) - log z_i``; the mean over images with
+    at least one valid point.
+
+    Shifting every ``r_i`` by one constant (scaling ``D`` or ``z``) changes nothing, so each frame's unknown
+    baseline drops out; the median (a subgradient of 0 for the shift, so detached) and the L1 keep the
+    few points a moving car or a bad track puts far off from pulling the rest.
+
+    Args:
+        depth: ``[B, 1, H, W]`` predicted depth (> 0).
+        uv: ``[B, N, 2]`` the points' positions as fractions of the image's width and height (continuous
+            pixels: a pixel centre ``x`` of an image ``W`` wide is at ``(x + 0.5) / W``).
+        z: ``[B, N]`` their triangulated depth, any scale per image.
+        valid: ``[B, N]`` bool: which points to use.
+
+    Returns:
+        A scalar (0 with a gradient of 0 when no point is valid).
+    """
+    if depth.ndim != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth must be [B, 1, H, W], got {tuple(depth.shape)}")
+    B = depth.shape[0]
+    if uv.shape[0] != B or uv.ndim != 3 or uv.shape[-1] != 2:
+        raise ValueError(f"uv must be [B={B}, N, 2], got {tuple(uv.shape)}")
+    if tuple(z.shape) != tuple(uv.shape[:2]) or tuple(valid.shape) != tuple(uv.shape[:2]):
+        raise ValueError(f"z and valid must be [B, N] = {tuple(uv.shape[:2])}, got {tuple(z.shape)}, "
+                         f"{tuple(valid.shape)}")
+    grid = (uv.to(depth.dtype) * 2.0 - 1.0)[:, :, None, :]  # [B, N, 1, 2], align_corners=False convention
+    at = F.grid_sample(depth, grid, mode="bilinear", padding_mode="border", align_corners=False)[:, 0, :, 0]
+    keep = valid.to(torch.bool) & (z > 0)
+    r = torch.log(at.clamp_min(eps)) - torch.log(z.to(depth.dtype).clamp_min(eps))
+    centre = torch.nanmedian(r.detach().masked_fill(~keep, float("nan")), dim=1).values  # [B]
+    w = keep.to(depth.dtype)
+    count = w.sum(dim=1)
+    per_image = ((r - centre.nan_to_num(0.0)[:, None]).abs() * w).sum(dim=1) / count.clamp(min=1.0)
+    has = (count > 0).to(depth.dtype)
+    return (per_image * has).sum() / has.sum().clamp(min=1.0)

@@ -12,6 +12,10 @@ A pair where geometry cannot decide is *marked*, never guessed: too few tracks, 
 after the rotation is taken out (a camera that stands still, or one that only rotates), or too few
 RANSAC inliers. Callers skip such pairs and say how many they skipped.
 
+A decided pair also carries its inliers triangulated (:class:`SparseDepth`): the depth of each tracked point
+in the first view, in units of the pair's unit baseline, so known up to one scale per pair. Points with too
+little parallax (near the direction of travel, or far away) are dropped, their depth being mostly noise.
+
 OpenCV (``opencv-python-headless``) is a declared dependency; without it :func:`require_cv2` raises one
 :class:`TwoViewUnavailable` line that says what is skipped and how to install it.
 """
@@ -19,7 +23,7 @@ OpenCV (``opencv-python-headless``) is a declared dependency; without it :func:`
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +32,7 @@ __all__ = [
     "INSTALL_HINT",
     "K_pixels_from_norm",
     "PairGeometry",
+    "SparseDepth",
     "TwoViewConfig",
     "TwoViewUnavailable",
     "chain_pairs",
@@ -37,6 +42,7 @@ __all__ = [
     "scale_K_pixels",
     "sequence_geometry",
     "to_grey_uint8",
+    "triangulate",
 ]
 
 INSTALL_HINT = "pip install opencv-python-headless"
@@ -76,6 +82,9 @@ class TwoViewConfig:
             it the translation's direction is noise (``no parallax``, or ``pure rotation`` when the
             camera turned by more than ``rotation_only_deg``).
         rotation_only_deg: see ``min_parallax_px``.
+        min_point_parallax_px: a triangulated point (:class:`SparseDepth`) is kept only when its own
+            displacement, rotation undone, is at least this; its depth's relative error is about the
+            tracking error over this.
     """
 
     max_corners: int = 2000
@@ -90,6 +99,7 @@ class TwoViewConfig:
     min_inliers: int = 20
     min_parallax_px: float = 0.5
     rotation_only_deg: float = 0.5
+    min_point_parallax_px: float = 1.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_level, int) or self.max_level < 0:
@@ -98,7 +108,8 @@ class TwoViewConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"TwoViewConfig.{name} must be a positive integer, got {value!r}")
-        for name in ("quality", "min_distance", "fb_px", "ransac_px", "confidence", "min_parallax_px"):
+        for name in ("quality", "min_distance", "fb_px", "ransac_px", "confidence", "min_parallax_px",
+                     "min_point_parallax_px"):
             value = float(getattr(self, name))
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"TwoViewConfig.{name} must be a positive number, got {value!r}")
@@ -107,11 +118,25 @@ class TwoViewConfig:
 
 
 @dataclass
+class SparseDepth:
+    """Tracked points of a pair's first view with their triangulated depth (unit baseline: one unknown
+    scale per pair, which a scale-free loss such as :func:`dipe.teacher.sparse_depth_loss` ignores)."""
+
+    xy: np.ndarray  # [N, 2] pixel coordinates in the first view (OpenCV's: pixel centres at integers)
+    depth: np.ndarray  # [N] z in the first camera, > 0
+    size: tuple[int, int]  # (width, height) of the images the pixels are of
+
+    def __len__(self) -> int:
+        return len(self.depth)
+
+
+@dataclass
 class PairGeometry:
     """What two views say about the camera's motion between them.
 
     ``T`` is ``T_{i->i+1}`` ``[4, 4]`` with a unit translation when ``ok``; the identity otherwise.
-    ``reason`` says why a pair was not ``ok`` (empty when it was).
+    ``reason`` says why a pair was not ``ok`` (empty when it was). ``points``: the inliers triangulated
+    when ``ok`` (None otherwise); not part of :meth:`to_dict`.
     """
 
     ok: bool
@@ -123,9 +148,10 @@ class PairGeometry:
     rotation_deg: float  # angle of the recovered rotation (nan when none was recovered)
     parallax_px: float  # median displacement of the inliers with the rotation undone (nan when none)
     flow_px: float  # median displacement of all tracks, rotation included (nan when none)
+    points: SparseDepth | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "points"}
         d["T"] = self.T.tolist()
         return d
 
@@ -268,14 +294,36 @@ def pair_geometry(
     Hinf = K @ R @ np.linalg.inv(K)
     x0 = np.c_[p0[keep], np.ones(inl)] @ Hinf.T
     derotated = x0[:, :2] / x0[:, 2:3]
-    parallax = float(np.median(np.linalg.norm(p1[keep] - derotated, axis=1)))
+    point_parallax = np.linalg.norm(p1[keep] - derotated, axis=1)
+    parallax = float(np.median(point_parallax))
     if parallax < cfg.min_parallax_px:
         why = "pure rotation" if angle > cfg.rotation_only_deg else "no parallax"
         return _failed(f"{why} (median parallax {parallax:.2f} px)", n, inl, angle, parallax, flow)
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t.reshape(3) / max(np.linalg.norm(t), 1e-12)
-    return PairGeometry(True, "", T, n, inl, inl / n, angle, parallax, flow)
+    strong = point_parallax >= cfg.min_point_parallax_px
+    points = triangulate(K, T, p0[keep][strong], p1[keep][strong], (a.shape[1], a.shape[0]))
+    return PairGeometry(True, "", T, n, inl, inl / n, angle, parallax, flow, points)
+
+
+def triangulate(
+    K: np.ndarray, T: np.ndarray, p0: np.ndarray, p1: np.ndarray, size: tuple[int, int]
+) -> SparseDepth:
+    """Depth in camera 0 of matched pixels ``p0`` -> ``p1`` ``[N, 2]`` of two views related by ``T_{0->1}``
+    (OpenCV's linear triangulation, pixel ``K``); points behind either camera are dropped. ``size``: the
+    images' (width, height)."""
+    cv2 = require_cv2()
+    if len(p0) == 0:
+        return SparseDepth(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), size)
+    P0 = K @ np.eye(4)[:3]
+    P1 = K @ T[:3]
+    X = cv2.triangulatePoints(P0, P1, p0.T.astype(np.float64), p1.T.astype(np.float64))
+    X = X[:3] / X[3]
+    z0 = X[2]
+    z1 = (T[:3, :3] @ X + T[:3, 3:4])[2]
+    good = np.isfinite(z0) & (z0 > 0) & (z1 > 0)
+    return SparseDepth(p0[good].astype(np.float32), z0[good].astype(np.float32), size)
 
 
 def sequence_geometry(

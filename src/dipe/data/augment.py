@@ -97,7 +97,8 @@ def flip_sample(sample: Sample) -> Sample:
     Poses ``P`` (camera-to-world ``[F, 4, 4]``) become ``S P S`` with ``S = diag(-1, 1, 1, 1)``: the mirrored
     world seen by mirrored cameras, so relative motions stay rigid and consistent with the images. The
     teacher's relative poses ``T`` (measured on the unmirrored frames) become ``S T S`` for the same reason:
-    left unmirrored, a flipped sample's prior would turn the wrong way.
+    left unmirrored, a flipped sample's prior would turn the wrong way. Sparse depth points move to
+    ``1 - u``.
     """
 
     def hflip(x: Tensor | None) -> Tensor | None:
@@ -111,6 +112,9 @@ def flip_sample(sample: Sample) -> Sample:
     if teacher_T is not None:
         S = _MIRROR.to(teacher_T.dtype)
         teacher_T = S @ teacher_T @ S
+    uv = sample.sparse_uv
+    if uv is not None:
+        uv = torch.stack([1.0 - uv[..., 0], uv[..., 1]], dim=-1)
     return sample.with_(
         frames=hflip(sample.frames),
         frames_aug=hflip(sample.frames_aug),
@@ -119,6 +123,7 @@ def flip_sample(sample: Sample) -> Sample:
         K_norm=flip_intrinsics(sample.K_norm),
         poses=poses,
         teacher_T=teacher_T,
+        sparse_uv=uv,
     )
 
 

@@ -33,6 +33,10 @@ class Sample:
             order without the target; unit translation), for the pose teacher; optional. Set by
             :class:`dipe.data.teacher.TwoViewTeacher`.
         teacher_valid: ``[S]`` bool: which of ``teacher_T`` the geometry decided.
+        sparse_uv: ``[N, 2]`` tracked points of the target as fractions of its width and height, for the
+            sparse depth term (:func:`dipe.teacher.sparse_depth_loss`); optional, set by
+            :class:`dipe.data.teacher.TwoViewTeacher` with ``sparse_depth`` (``[N]``, their triangulated
+            depth up to scale) and ``sparse_valid`` (``[N]`` bool: the points are padded to one count).
     """
 
     frames: Tensor
@@ -45,6 +49,9 @@ class Sample:
     frames_aug: Tensor | None = None
     teacher_T: Tensor | None = None
     teacher_valid: Tensor | None = None
+    sparse_uv: Tensor | None = None
+    sparse_depth: Tensor | None = None
+    sparse_valid: Tensor | None = None
 
     def __post_init__(self) -> None:
         self.offsets = tuple(int(o) for o in self.offsets)
@@ -97,6 +104,9 @@ class Batch:
     frames_aug: Tensor | None = None
     teacher_T: Tensor | None = None  # [B, S, 4, 4]
     teacher_valid: Tensor | None = None  # [B, S] bool
+    sparse_uv: Tensor | None = None  # [B, N, 2]
+    sparse_depth: Tensor | None = None  # [B, N]
+    sparse_valid: Tensor | None = None  # [B, N] bool
 
     @property
     def target_index(self) -> int:
@@ -155,4 +165,7 @@ def collate(samples: list[Sample]) -> Batch:
         frames_aug=_stack_optional(aug, "augmented frames"),
         teacher_T=_stack_optional([s.teacher_T for s in samples], "teacher poses"),
         teacher_valid=_stack_optional([s.teacher_valid for s in samples], "teacher poses"),
+        sparse_uv=_stack_optional([s.sparse_uv for s in samples], "sparse depth"),
+        sparse_depth=_stack_optional([s.sparse_depth for s in samples], "sparse depth"),
+        sparse_valid=_stack_optional([s.sparse_valid for s in samples], "sparse depth"),
     )

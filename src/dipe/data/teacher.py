@@ -4,7 +4,9 @@ teacher (:mod:`dipe.teacher`, ``objective.pose_teacher_weight``).
 Two-view geometry (:mod:`dipe.two_view`) runs once per sequence on the frames as stored (reduced to at
 most 640 pixels wide, :func:`dipe.data.check_geometry.reduce_frame`), before the first step. A sample
 with target ``t`` and source offset ``o`` gets ``T_{t->t+o}`` chained from the pairs between them, with a
-unit translation; it is marked invalid when any pair on the way was undecided.
+unit translation; it is marked invalid when any pair on the way was undecided. The sample also gets the
+target's tracked points with their triangulated depth (the pair from ``t`` to ``t + 1``), at most
+:data:`SPARSE_POINTS` of them, for the sparse depth term.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from dipe.data.check_geometry import reduced_pairs
 from dipe.data.sample import Sample
 from dipe.two_view import K_pixels_from_norm, PairGeometry, TwoViewConfig, read_grey
 
-__all__ = ["TwoViewTeacher", "teacher_poses"]
+__all__ = ["SPARSE_POINTS", "TwoViewTeacher", "sparse_points", "teacher_poses"]
+
+SPARSE_POINTS = 256  # points per sample (padded with invalid ones): one size so that samples stack
 
 
 def teacher_poses(pairs: list[PairGeometry], t: int, offsets: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -46,6 +50,24 @@ def teacher_poses(pairs: list[PairGeometry], t: int, offsets: tuple[int, ...]) -
         Ts.append(T)
         valid.append(ok)
     return np.stack(Ts), np.array(valid, dtype=bool)
+
+
+def sparse_points(pair: PairGeometry | None, count: int = SPARSE_POINTS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A pair's triangulated points in its first view as ``uv`` ``[count, 2]`` (fractions of width and
+    height), ``depth`` ``[count]`` and ``valid`` ``[count]``; ``count`` spread over the points by rank of
+    corner strength when there are more, padded with invalid ones when fewer."""
+    uv = np.zeros((count, 2), np.float32)
+    depth = np.ones(count, np.float32)
+    valid = np.zeros(count, bool)
+    points = None if pair is None else pair.points
+    if points is not None and len(points):
+        n = len(points)
+        pick = np.arange(n) if n <= count else np.linspace(0, n - 1, count).round().astype(int)
+        W, H = points.size
+        uv[: len(pick)] = (points.xy[pick] + 0.5) / np.array([W, H], np.float32)
+        depth[: len(pick)] = points.depth[pick]
+        valid[: len(pick)] = True
+    return uv, depth, valid
 
 
 class TwoViewTeacher(Dataset):
@@ -95,5 +117,13 @@ class TwoViewTeacher(Dataset):
     def __getitem__(self, i: int) -> Sample:
         sample = self.dataset[i]
         s, t = self.dataset.index[i]
-        T, valid = teacher_poses(self.pairs[s], t, self.offsets)
-        return sample.with_(teacher_T=torch.from_numpy(T).float(), teacher_valid=torch.from_numpy(valid))
+        pairs = self.pairs[s]
+        T, valid = teacher_poses(pairs, t, self.offsets)
+        uv, depth, ok = sparse_points(pairs[t] if t < len(pairs) else None)
+        return sample.with_(
+            teacher_T=torch.from_numpy(T).float(),
+            teacher_valid=torch.from_numpy(valid),
+            sparse_uv=torch.from_numpy(uv),
+            sparse_depth=torch.from_numpy(depth),
+            sparse_valid=torch.from_numpy(ok),
+        )

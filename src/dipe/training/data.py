@@ -162,7 +162,8 @@ def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
     d = config.data
     train = build_dataset(d.dataset, d.root, d.train_split, d.offsets, d.height, d.width, d.options)
     prior = config.objective.pose_prior != "none"
-    if config.objective.pose_teacher_weight > 0 or prior:
+    sparse = config.objective.sparse_depth_weight > 0
+    if config.objective.pose_teacher_weight > 0 or prior or sparse:
         from dipe.data.teacher import TwoViewTeacher
 
         train = TwoViewTeacher(train)

@@ -101,6 +101,8 @@ def step_scalars(out: StepOutput) -> dict[str, Tensor]:
             scalars[f"mask_{name}/scale{r}"] = frac.detach()
     if out.teacher_loss is not None:
         scalars["pose_teacher"] = out.teacher_loss
+    if out.sparse_depth_loss is not None:
+        scalars["sparse_depth"] = out.sparse_depth_loss
     return scalars
 
 

@@ -15,8 +15,9 @@ import torch
 from torch import Tensor, nn
 
 from dipe.data.sample import Batch
+from dipe.geometry import disp_to_depth
 from dipe.objective import ObjectiveConfig, ObjectiveOutput, dipe_objective, image_pyramid
-from dipe.teacher import pose_on_prior, pose_teacher_loss
+from dipe.teacher import pose_on_prior, pose_teacher_loss, sparse_depth_loss
 
 __all__ = ["StepOutput", "compute_losses"]
 
@@ -32,6 +33,8 @@ class StepOutput:
         T_target_to_source: ``[B, S, 4, 4]`` in the order of ``batch.source_offsets``.
         teacher_loss: the pose teacher's term before its weight (:func:`dipe.teacher.pose_teacher_loss`),
             detached; None when the teacher is off or the batch carries no teacher poses.
+        sparse_depth_loss: the sparse depth term before its weight (:func:`dipe.teacher.sparse_depth_loss`),
+            detached; None when it is off or the batch carries no points.
     """
 
     loss: Tensor
@@ -39,6 +42,7 @@ class StepOutput:
     disps: list[Tensor]
     T_target_to_source: Tensor
     teacher_loss: Tensor | None = None
+    sparse_depth_loss: Tensor | None = None
 
 
 def compute_losses(
@@ -71,4 +75,11 @@ def compute_losses(
             teacher = pose_teacher_loss(T, batch.teacher_T, batch.teacher_valid)
             loss = loss + config.pose_teacher_weight * teacher
             teacher = teacher.detach()
-    return StepOutput(loss=loss, objective=objective, disps=disps32, T_target_to_source=T, teacher_loss=teacher)
+        sparse = None
+        if config.sparse_depth_weight > 0 and batch.sparse_uv is not None:
+            _, depth = disp_to_depth(disps32[0], config.min_depth, config.max_depth)
+            sparse = sparse_depth_loss(depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+            loss = loss + config.sparse_depth_weight * sparse
+            sparse = sparse.detach()
+    return StepOutput(loss=loss, objective=objective, disps=disps32, T_target_to_source=T, teacher_loss=teacher,
+                      sparse_depth_loss=sparse)
