@@ -26,6 +26,13 @@ def test_a_parked_camera_stops_before_training_with_the_reason(tmp_path, capsys)
     assert (out / "check" / "check.md").is_file() and not (out / "train").exists()
 
 
+def test_a_negative_or_nan_sparse_depth_weight_is_refused_before_anything_runs(tmp_path, capsys):
+    for bad in ("-1", "nan"):
+        assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--sparse-depth", bad]) == 2
+        assert "--sparse-depth must be a weight >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "fit").exists()
+
+
 def _small_kitti_clip(root, folder, n: int = 30):
     from PIL import Image
 
@@ -59,8 +66,9 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
     assert main(argv) == 0
     summary = json.loads((out / "fit.json").read_text())
     assert summary["steps"] == 2 and summary["teacher"] == 1.0 and summary["prior"] is True
+    assert summary["sparse_depth"] == 0.5  # the default
     config = (out / "train" / "config.yaml").read_text()
-    assert "pose_prior: two_view" in config
+    assert "pose_prior: two_view" in config and "sparse_depth_weight: 0.5" in config
     rows = {r["frames"].split(" (")[0]: r for r in summary["pose"]}
     assert set(rows) == {"all frames", "training frames", "held-out tail"}
     for r in rows.values():

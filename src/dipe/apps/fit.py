@@ -3,7 +3,8 @@
 The steps, each a library call: the data check (stops here, before any training, when the footage cannot
 teach depth; :func:`dipe.apps.check.run_check`); training on the clip (:func:`dipe.training.run.train`,
 the last ``data.options.val_fraction`` of the clip held out), by default with classical two-view geometry
-as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``);
+as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``) and its
+triangulated tracks as a scale-free target for depth (``objective.sparse_depth_weight``);
 with ground-truth poses, the pose evaluation beside zero motion, constant velocity and two-view geometry
 over the whole clip, its training part and its held-out tail; predictions (depth video, trajectory beside
 the two-view one, a point cloud of the middle frame); ``OUT/report.html``.
@@ -37,6 +38,7 @@ class FitOptions:
     seed: int = 0
     teacher: float = 1.0  # objective.pose_teacher_weight; 0 = the photometric objective alone
     prior: bool = True  # objective.pose_prior two_view: rotation and direction from two-view geometry
+    sparse_depth: float = 0.5  # objective.sparse_depth_weight: depth at the triangulated two-view tracks
     init: str | None = None  # model.init_from: a checkpoint, model folder or published name
     height: int = 96
     width: int = 320
@@ -73,6 +75,7 @@ def fit_config(options: FitOptions):
         "optim.milestones": [10**9],
         "objective.pose_teacher_weight": float(options.teacher),
         "objective.pose_prior": "two_view" if options.prior else "none",
+        "objective.sparse_depth_weight": float(options.sparse_depth),
         "out": str(options.out / "train"),
     }
     if options.minutes is not None:
@@ -231,7 +234,8 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     from dipe.atomic import atomic_write_text
 
     summary = {"clip": str(options.clip), "steps": result.steps, "train_wall_s": result.train_wall_s,
-               "teacher": options.teacher, "prior": options.prior, "seed": options.seed, "init": options.init,
+               "teacher": options.teacher, "prior": options.prior,
+               "sparse_depth": options.sparse_depth, "seed": options.seed, "init": options.init,
                "pose": rows}
     atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=list) + "\n")
     printer(f"fit: wrote {result.report}")

@@ -39,6 +39,11 @@ def register(subparsers) -> None:
         help="take each pair's rotation and direction from two-view geometry and learn the step's length and a "
         "rotation correction (objective.pose_prior two_view; not DiPE); --no-prior: the network's own pose",
     )
+    p.add_argument(
+        "--sparse-depth", type=float, default=0.5, metavar="W",
+        help="weight of the sparse depth term: the depth's scale-free error at the clip's triangulated two-view "
+        "tracks (objective.sparse_depth_weight; not DiPE; default 0.5; 0 = off)",
+    )
     p.add_argument("--init", help="start from a checkpoint, a model folder or a published model (model.init_from)")
     p.add_argument("--height", type=int, default=96)
     p.add_argument("--width", type=int, default=320)
@@ -52,11 +57,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise UserError(f"--steps must be at least 1, got {args.steps}")
+    if not args.sparse_depth >= 0:  # also NaN
+        raise UserError(f"--sparse-depth must be a weight >= 0, got {args.sparse_depth}")
     out = args.out or Path("runs") / "fit" / (args.clip.stem or "clip")
     options = FitOptions(
         clip=args.clip, out=out, poses=args.poses, steps=args.steps, minutes=args.minutes, seed=args.seed,
-        teacher=args.teacher, prior=args.prior, init=args.init, height=args.height, width=args.width,
-        batch_size=args.batch_size,
+        teacher=args.teacher, prior=args.prior, sparse_depth=args.sparse_depth, init=args.init, height=args.height,
+        width=args.width, batch_size=args.batch_size,
         overrides=overrides_of(args),
     )
     result = run_fit(options)
