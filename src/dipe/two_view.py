@@ -136,7 +136,7 @@ class PairGeometry:
 
     ``T`` is ``T_{i->i+1}`` ``[4, 4]`` with a unit translation when ``ok``; the identity otherwise.
     ``reason`` says why a pair was not ``ok`` (empty when it was). ``points``: the inliers triangulated
-    when ``ok`` (None otherwise); not part of :meth:`to_dict`.
+    when ``ok`` (None otherwise); not part of ``to_dict()``.
     """
 
     ok: bool

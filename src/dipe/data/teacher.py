@@ -6,7 +6,7 @@ most 640 pixels wide, :func:`dipe.data.check_geometry.reduce_frame`), before the
 with target ``t`` and source offset ``o`` gets ``T_{t->t+o}`` chained from the pairs between them, with a
 unit translation; it is marked invalid when any pair on the way was undecided. The sample also gets the
 target's tracked points with their triangulated depth (the pair from ``t`` to ``t + 1``), at most
-:data:`SPARSE_POINTS` of them, for the sparse depth term.
+``SPARSE_POINTS`` of them, for the sparse depth term.
 """
 
 from __future__ import annotations
