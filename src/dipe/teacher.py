@@ -123,6 +123,5 @@ def sparse_depth_loss(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: 
     centre = torch.nanmedian(r.detach().masked_fill(~keep, float("nan")), dim=1).values  # [B]
     w = keep.to(depth.dtype)
     count = w.sum(dim=1)
-    per_image = ((r - centre.nan_to_num(0.0)[:, None]).abs() * w).sum(dim=1) / count.clamp(min=1.0)
-    has = (count > 0).to(depth.dtype)
-    return (per_image * has).sum() / has.sum().clamp(min=1.0)
+    per_image = ((r - centre.nan_to_num(0.0)[:, None]).abs() * w).sum(dim=1) / count.clamp(min=1.0)  # 0 if none
+    return per_image.sum() / (count > 0).sum().clamp(min=1)

@@ -104,14 +104,12 @@ def flip_sample(sample: Sample) -> Sample:
     def hflip(x: Tensor | None) -> Tensor | None:
         return None if x is None else x.flip(-1)
 
-    poses = sample.poses
-    if poses is not None:
-        S = _MIRROR.to(poses.dtype)
-        poses = S @ poses @ S
-    teacher_T = sample.teacher_T
-    if teacher_T is not None:
-        S = _MIRROR.to(teacher_T.dtype)
-        teacher_T = S @ teacher_T @ S
+    def mirror(T: Tensor | None) -> Tensor | None:
+        if T is None:
+            return None
+        S = _MIRROR.to(T.dtype)
+        return S @ T @ S
+
     uv = sample.sparse_uv
     if uv is not None:
         uv = torch.stack([1.0 - uv[..., 0], uv[..., 1]], dim=-1)
@@ -121,8 +119,8 @@ def flip_sample(sample: Sample) -> Sample:
         depth=hflip(sample.depth),
         motion=hflip(sample.motion),
         K_norm=flip_intrinsics(sample.K_norm),
-        poses=poses,
-        teacher_T=teacher_T,
+        poses=mirror(sample.poses),
+        teacher_T=mirror(sample.teacher_T),
         sparse_uv=uv,
     )
 
