@@ -529,3 +529,32 @@ def test_a_cap_shorter_than_the_first_step_writes_a_report_that_no_step_finished
     assert (m["training"]["global_step"], m["training"]["stop_reason"]) == (0, "time")
     assert "depth" not in m and not (out / "eval").exists()
     assert not (out / "train" / "dipe_stage_done.json").exists()  # not a finished run: a rerun tries again
+
+
+def test_a_demo_on_the_rotation_prior_scores_the_poses_put_on_two_view_geometry(demo_run, tmp_path):
+    """A pose network trained on ``objective.pose_prior: two_view_rotation`` only means something on the
+    two views' rotations; the demo's pose table must score it so, as ``evaluate_pose`` does by hand."""
+    pytest.importorskip("cv2")
+    from dipe.apps.pipeline.evaluate import _two_view
+    from dipe.data.frames import TargetFrames
+    from dipe.data.synth import SynthDataset
+    from dipe.evaluation.pose import evaluate_pose
+    from dipe.inference import PoseEstimator
+
+    data = demo_run.out / "data"
+    overrides = {**TINY_OVERRIDES, "objective.pose_prior": "two_view_rotation", "objective.sparse_depth_weight": 0.5}
+    out = tmp_path / "run"
+    run_demo(DemoOptions(out=out, data=data, steps=2, overrides=overrides, progress=False, grid_rows=1),
+             printer=lambda _: None)
+    got = json.loads((out / "eval" / "pose" / "000" / "metrics.json").read_text())
+    est = PoseEstimator.from_checkpoint(out / "train" / "checkpoints" / "last.ckpt")
+    assert est.pose_prior == "two_view_rotation"
+    seq = SynthDataset(data, "test", offsets=(0,)).sequences[0]
+    test = SynthDataset(data, "test", offsets=(0,), height=est.height, width=est.width, sequences=[seq.name])
+    pairs = _two_view(seq, test.native_width, test.native_height, lambda _: None)
+    args = dict(mode="pairs", num_frames=2, plot=False, two_view=pairs)
+    on = evaluate_pose(est.predict, TargetFrames(test), seq.poses.double().numpy(), pose_prior=pairs,
+                       prior="two_view_rotation", **args)
+    alone = evaluate_pose(est.predict, TargetFrames(test), seq.poses.double().numpy(), **args)
+    assert got["ate_mean"] == pytest.approx(on.ate_mean, rel=1e-9)
+    assert abs(on.ate_mean - alone.ate_mean) > 1e-9

@@ -212,3 +212,87 @@ def test_a_pose_evaluation_on_the_prior_scores_the_corrected_poses():
     assert alone.ate_mean > 0.05 and on.ate_mean < 1e-6
     with pytest.raises(ValueError, match="one pair geometry per neighbouring pair"):
         evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs[:-1])
+
+
+def test_the_synthetic_benchmark_gets_teacher_poses_like_a_frame_folder(tmp_path):
+    """``dipe demo --objective.pose_prior two_view`` trains on the benchmark: its dataset lists each
+    sequence's frames in order and its samples' (sequence, target) index, which the wrapper reads."""
+    pytest.importorskip("cv2")
+    from dipe.cli import main
+    from dipe.data.synth import SynthDataset
+    from dipe.data.teacher import TwoViewTeacher
+
+    out = tmp_path / "synth"
+    assert main(["synth", "--preset", "tiny", "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    base = SynthDataset(out, "train", offsets=(0, -1, 1))
+    seq = base.sequences[0]
+    assert [p.name for p in seq.frames] == [f"{i:06d}.png" for i in range(seq.n_frames)]
+    assert all(p.is_file() for p in seq.frames)
+    assert base.index == [(0, t) for t in range(1, seq.n_frames - 1)]
+    wrapped = TwoViewTeacher(base, printer=None)
+    assert len(wrapped.pairs[0]) == seq.n_frames - 1
+    s, (_, t) = wrapped[2], base.index[2]
+    expect, valid = teacher_poses(wrapped.pairs[0], t, base.offsets)
+    assert np.allclose(s.teacher_T.numpy(), expect, atol=1e-6) and list(s.teacher_valid.numpy()) == list(valid)
+    assert torch.equal(s.frames, base[2].frames)
+
+
+def test_the_rotation_prior_keeps_the_networks_whole_translation():
+    """``two_view_rotation``: the network says '5 degrees, 2 m forward, 0.3 m right'; two views say
+    '10 degrees, towards (3, 0, 4)'. The pose turns 15 degrees and moves exactly as the network said."""
+    from dipe.teacher import pose_on_prior
+
+    net = _T(5.0, (0.3, 0.0, 2.0)).requires_grad_(True)
+    prior = _T(10.0, (3.0, 0.0, 4.0))
+    T = pose_on_prior(net[None], prior[None], torch.tensor([True]), rotation_only=True)[0]
+    assert torch.allclose(T[:3, :3], _T(15.0)[:3, :3], atol=1e-12)
+    assert torch.equal(T[:3, 3], net[:3, 3])
+    T[:3, 3].sum().backward()
+    assert net.grad[:3, 3].tolist() == [1.0, 1.0, 1.0]  # every component of t_net reaches the loss
+    kept = pose_on_prior(net[None], prior[None], torch.tensor([False]), rotation_only=True)[0]
+    assert torch.equal(kept, net)
+
+
+def test_a_training_step_and_a_pose_evaluation_use_the_rotation_prior():
+    """The step puts the network's poses on the prior's rotation only; the evaluation, told the network's
+    prior, scores a '1 m forward' network on a turning drive as the path itself."""
+    from dipe.data.sample import Sample, collate
+    from dipe.evaluation.pose import evaluate_pose
+    from dipe.models import DepthNet, PoseNet
+    from dipe.objective import ObjectiveConfig
+    from dipe.teacher import pose_on_prior
+    from dipe.training.step import compute_losses
+
+    torch.manual_seed(0)
+    K = torch.tensor([[0.6, 0, 0.5], [0, 1.2, 0.5], [0, 0, 1]])
+    prior = torch.stack([_T(4.0, (0.0, 0.0, -1.0)), _T(-4.0, (0.1, 0.0, 1.0))]).float()
+    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, teacher_T=prior, teacher_valid=torch.tensor([True, True]))
+    batch = collate([s, s])
+    depth, pose = DepthNet(pretrained=False).eval(), PoseNet(pretrained=False).eval()
+    plain = compute_losses(batch, depth, pose, ObjectiveConfig())
+    on = compute_losses(batch, depth, pose, ObjectiveConfig(pose_prior="two_view_rotation"))
+    expect = pose_on_prior(plain.T_target_to_source, batch.teacher_T, batch.teacher_valid, rotation_only=True)
+    assert torch.allclose(on.T_target_to_source, expect, atol=1e-6)
+    assert torch.equal(on.T_target_to_source[..., :3, 3], plain.T_target_to_source[..., :3, 3])
+
+    N = 12
+    rel = [_T(6.0, (0.0, 0.0, -1.0)).numpy() for _ in range(N - 1)]
+    gt = [np.eye(4)]
+    for T in rel:
+        gt.append(gt[-1] @ np.linalg.inv(T))
+    gt = np.stack(gt)
+    # Two views with the right rotation and a wrong direction (half to the side): only the rotation is used.
+    wrong = [T.copy() for T in rel]
+    for T in wrong:
+        T[:3, 3] = [0.7, 0.0, -0.7]
+    pairs = [PairGeometry(True, "", T, 100, 90, 0.9, 6.0, 3.0, 3.0) for T in wrong]
+
+    def forward(frames, offsets):
+        T = torch.eye(4).repeat(frames.shape[0], 1, 1, 1)
+        T[..., 2, 3] = -1.0
+        return T
+
+    frames = [torch.zeros(3, 8, 8)] * N
+    rot = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs, prior="two_view_rotation")
+    full = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs)
+    assert rot.ate_mean < 1e-6 and full.ate_mean > 0.05

@@ -85,6 +85,11 @@ class _Sequence:
     has_depth: bool
     has_motion: bool
 
+    @property
+    def frames(self) -> list[Path]:
+        """The frames' files in order (what two-view geometry reads for the pose teacher)."""
+        return [self.path / "image" / _frame_name(i) for i in range(self.n_frames)]
+
 
 def _frame_name(index: int) -> str:
     return f"{index:06d}.png"
@@ -189,6 +194,11 @@ class SynthDataset(Dataset):
             flags["depth"],
             flags["motion"],
         )
+
+    @property
+    def index(self) -> list[tuple[int, int]]:
+        """``(sequence, target frame)`` of each sample, as :class:`dipe.data.folder.FolderDataset` has it."""
+        return self._index
 
     def __len__(self) -> int:
         return len(self._index)

@@ -111,7 +111,7 @@ def evaluate_run(
     from dipe.evaluation.depth import DepthOptions, evaluate_depth
     from dipe.evaluation.pose import evaluate_pose
     from dipe.evaluation.row_prior import score_row_prior, synth_row_prior
-    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint
+    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint, needs_two_view
     from dipe.training.data import fixed_subset
 
     t0 = time.perf_counter()
@@ -144,6 +144,7 @@ def evaluate_run(
     reference = score_row_prior(gts, labels, prior, options, SYNTH_MOTION_CLASSES)
 
     pose = []
+    on_prior = needs_two_view(pose_est)  # a network trained on two-view geometry corrects it at test time too
     num_frames = 2 if config.model.pose_mode == "pairs" else len(d.offsets)
     for seq in test.sequences:
         frames = TargetFrames(
@@ -152,6 +153,12 @@ def evaluate_run(
         if len(frames) < max(SNIPPET, num_frames):
             printer(f"eval: sequence {seq.name} has {len(frames)} frames, too few for 5-frame snippets; skipped")
             continue
+        two_view = _two_view(seq, test.native_width, test.native_height, printer)
+        if on_prior and two_view is None:
+            raise RuntimeError(
+                f"{checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
+                "two_view) and needs it to give poses: pip install opencv-python-headless"
+            )
         report = evaluate_pose(
             pose_est.predict,
             frames,
@@ -159,7 +166,9 @@ def evaluate_run(
             mode=config.model.pose_mode,
             num_frames=num_frames,
             out_dir=eval_dir / "pose" / seq.name,
-            two_view=_two_view(seq, test.native_width, test.native_height, printer),
+            two_view=two_view,
+            pose_prior=two_view if on_prior else None,
+            prior=pose_est.pose_prior if on_prior else "two_view",
         )
         pose.append({"sequence": seq.name, **report.to_dict()})
     grid = make_grid(config, depth_net.to(dev), pose_net.to(dev), Path(data_root), dev, grid_rows)
