@@ -185,3 +185,66 @@ def test_a_training_step_adds_the_weighted_sparse_depth_term():
     assert float(on.loss) == pytest.approx(float(off.loss) + 0.5 * float(expect), rel=1e-5)
     with pytest.raises(ValueError, match="sparse_depth_weight"):
         ObjectiveConfig(sparse_depth_weight=-1.0)
+
+
+def test_the_step_length_by_hand_is_the_depths_ratio_to_the_unit_baseline_tracks():
+    """Depth 6 at points triangulated at 2 (unit baseline): the camera moved 3 in the depth's units. A step
+    of 3 scores 0, one of 1.5 scores log 2; the mean is over images with enough points."""
+    from dipe.teacher import pose_length_loss
+
+    uv = torch.rand(2, 20, 2)
+    z = torch.full((2, 20), 2.0)
+    valid = torch.ones(2, 20, dtype=torch.bool)
+    t = torch.tensor([[0.0, 0.0, 3.0], [0.0, 0.0, 1.5]], requires_grad=True)
+    got = pose_length_loss(t, _uniform(6.0, b=2), uv, z, valid).detach()
+    assert float(got) == pytest.approx(math.log(2) / 2, rel=1e-5)
+    # The median keeps a few far-off points (a moving car) from moving the target.
+    z_out = z.clone()
+    z_out[:, :5] = 100.0
+    robust = pose_length_loss(t, _uniform(6.0, b=2), uv, z_out, valid).detach()
+    assert float(robust) == pytest.approx(math.log(2) / 2, rel=1e-5)
+    # Only the pose learns: the depth gets no gradient, the short step is pulled longer.
+    depth = _uniform(6.0, b=2).requires_grad_(True)
+    pose_length_loss(t, depth, uv, z, valid).backward()
+    assert depth.grad is None or float(depth.grad.abs().sum()) == 0.0
+    assert float(t.grad[1, 2]) < 0 and float(t.grad[0].abs().sum()) == 0.0
+    # An image with fewer than min_points points is left out; none at all is 0 with a zero gradient.
+    few = valid.clone()
+    few[1, 3:] = False
+    assert float(pose_length_loss(t, _uniform(6.0, b=2), uv, z, few).detach()) == pytest.approx(0.0, abs=1e-6)
+    none = pose_length_loss(t, _uniform(6.0, b=2), uv, z, torch.zeros_like(valid)).detach()
+    assert float(none) == 0.0
+    with pytest.raises(ValueError, match="translation must be"):
+        pose_length_loss(t[:1], _uniform(6.0, b=2), uv, z, valid)
+
+
+def test_a_training_step_adds_the_weighted_step_length_term_on_the_next_frame():
+    from dipe.geometry import disp_to_depth
+    from dipe.models import DepthNet, PoseNet
+    from dipe.objective import ObjectiveConfig
+    from dipe.teacher import pose_length_loss
+    from dipe.training.step import compute_losses
+
+    torch.manual_seed(0)
+    K = torch.tensor([[0.6, 0, 0.5], [0, 1.2, 0.5], [0, 0, 1]])
+    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, sparse_uv=torch.rand(16, 2),
+               sparse_depth=torch.rand(16) + 1, sparse_valid=torch.ones(16, dtype=torch.bool))
+    batch = collate([s, s])
+    depth_net, pose_net = DepthNet(pretrained=False).eval(), PoseNet(pretrained=False).eval()
+    off = compute_losses(batch, depth_net, pose_net, ObjectiveConfig())
+    on = compute_losses(batch, depth_net, pose_net, ObjectiveConfig(pose_length_weight=2.0))
+    assert off.pose_length_loss is None and on.pose_length_loss is not None and on.sparse_depth_loss is None
+    cfg = ObjectiveConfig()
+    _, d = disp_to_depth(on.disps[0], cfg.min_depth, cfg.max_depth)
+    t_next = on.T_target_to_source[:, batch.source_offsets.index(1), :3, 3]  # the source at +1, not -1
+    expect = pose_length_loss(t_next, d, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+    assert float(on.loss) == pytest.approx(float(off.loss) + 2.0 * float(expect), rel=1e-5)
+    t_prev = on.T_target_to_source[:, batch.source_offsets.index(-1), :3, 3]
+    other = pose_length_loss(t_prev, d, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+    assert abs(float(other) - float(expect)) > 1e-6
+    # A snippet without a next frame has no pair t -> t+1 to measure: the term is left out.
+    back = collate([Sample(torch.rand(2, 3, 64, 128), (0, -1), K, sparse_uv=torch.rand(16, 2),
+                           sparse_depth=torch.rand(16) + 1, sparse_valid=torch.ones(16, dtype=torch.bool))])
+    assert compute_losses(back, depth_net, pose_net, ObjectiveConfig(pose_length_weight=2.0)).pose_length_loss is None
+    with pytest.raises(ValueError, match="pose_length_weight"):
+        ObjectiveConfig(pose_length_weight=-1.0)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import re
 import types
 import typing
@@ -100,6 +101,9 @@ class ModelConfig:
     # The pose network sees its frames average-pooled by this factor (1: full resolution, the paper's). Its
     # encoder was half of the demo step's convolutions; 2 makes that part 4x cheaper (docs/decisions.md).
     pose_downsample: int = 1
+    # The pose decoder's factor on the translation (0.01, the paper's, as on the rotation). Not the paper above
+    # 0.01: it sets the units the networks' depth starts in, against objective.min_depth (docs/results.md).
+    pose_translation_scale: float = 0.01
     # A dipe checkpoint whose network weights start the run, with a fresh optimiser, schedule and step
     # counter (fine-tuning, warm-started ablations); empty: ImageNet or scratch per ``pretrained``.
     init_from: str = ""
@@ -600,6 +604,12 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(f"config key 'model.pose_mode': {m.pose_mode!r} is not one of {POSE_MODES}")
     if isinstance(m.pose_downsample, bool) or not isinstance(m.pose_downsample, int) or m.pose_downsample < 1:
         raise ValueError(f"config key 'model.pose_downsample' must be an integer >= 1, got {m.pose_downsample!r}")
+    if isinstance(m.pose_translation_scale, bool) or not isinstance(m.pose_translation_scale, int | float) or not (
+        m.pose_translation_scale > 0 and math.isfinite(m.pose_translation_scale)
+    ):
+        raise ValueError(
+            f"config key 'model.pose_translation_scale' must be a finite number > 0, got {m.pose_translation_scale!r}"
+        )
     from dipe.models.weights import is_pretrained_value
 
     if not is_pretrained_value(m.pretrained):

@@ -104,11 +104,16 @@ class ObjectiveConfig:
             classical two-view geometry and leaves the pose network a residual rotation and the
             translation's length (:func:`dipe.teacher.pose_on_prior`); frame-folder and video data only,
             and evaluating such a model needs the same geometry (``dipe fit`` and ``dipe evaluate pose``
-            supply it). ``"none"`` (default, the paper): the network's pose as it is.
+            supply it). ``"two_view_rotation"``: the rotation only, the network keeps its whole translation
+            (for footage whose two-view directions are poor, docs/results.md). ``"none"`` (default, the
+            paper): the network's pose as it is.
         sparse_depth_weight: not DiPE: the weight of the sparse depth term
             (:func:`dipe.teacher.sparse_depth_loss`: the full-resolution depth's scale-free log error at the
             target's triangulated two-view tracks) added by the training step; frame-folder and video data
             get the points from two-view geometry when this is above 0; a float >= 0. Default 0.0 (off).
+        pose_length_weight: not DiPE: the weight of the step-length term (:func:`dipe.teacher.pose_length_loss`:
+            the length of the step ``t -> t+1`` against the predicted depth's ratio to the pair's triangulated
+            tracks); needs the same points and a source at offset +1; a float >= 0. Default 0.0 (off).
     """
 
     outlier_mask: bool = True
@@ -136,6 +141,7 @@ class ObjectiveConfig:
     pose_teacher_weight: float = 0.0
     pose_prior: str = "none"
     sparse_depth_weight: float = 0.0
+    pose_length_weight: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -166,7 +172,8 @@ class ObjectiveConfig:
                 f"need 0 < objective.min_depth < objective.max_depth, got {self.min_depth}, {self.max_depth}"
             )
         for name in ("scale_factor", "photometric_weight", "smoothness_weight", "smoothness_factor",
-                     "pose_teacher_weight", "sparse_depth_weight"):
+                     "pose_teacher_weight", "sparse_depth_weight",
+                     "pose_length_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"objective.{name} must be >= 0, got {getattr(self, name)}")
 

@@ -27,9 +27,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["POSE_PRIORS", "pose_on_prior", "pose_teacher_loss", "sparse_depth_loss"]
+__all__ = ["POSE_PRIORS", "pose_length_loss", "pose_on_prior", "pose_teacher_loss", "sparse_depth_loss"]
 
-POSE_PRIORS = ("none", "two_view")
+POSE_PRIORS = ("none", "two_view", "two_view_rotation")
 
 
 def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
@@ -59,12 +59,17 @@ def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: flo
     return ((rot + direction) * w).sum() / w.sum().clamp(min=1.0)
 
 
-def pose_on_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
+def pose_on_prior(
+    T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e-6, rotation_only: bool = False
+) -> Tensor:
     """The network's pose on top of the two-view one: ``R = R_net R_prior`` and ``t = (t_net . u) u``, with
     ``u`` the prior's unit translation; where the prior is not ``valid`` the network's pose as it is.
 
     So the network's rotation is a residual on the prior's and its translation only a signed length along
     the prior's direction. Any leading shape (``[B, S]`` in training, ``[N]`` for a sequence's pairs).
+    ``rotation_only`` (``objective.pose_prior: two_view_rotation``) keeps the network's whole translation:
+    for footage whose two-view directions are worse than the network's own (small, low-texture frames,
+    where the five-point direction of a forward motion is ill-conditioned) while its rotations are good.
 
     Args:
         T_net: ``[..., 4, 4]`` the pose network's ``T_target_to_source``.
@@ -83,10 +88,60 @@ def pose_on_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e
     length = (t_net * u).sum(dim=-1, keepdim=True)
     on = torch.zeros_like(T_net)
     on[..., :3, :3] = T_net[..., :3, :3] @ T_prior[..., :3, :3]
-    on[..., :3, 3] = length * u
+    on[..., :3, 3] = t_net if rotation_only else length * u
     on[..., 3, 3] = 1.0
     keep = valid.to(torch.bool)[..., None, None]
     return torch.where(keep, on, T_net)
+
+
+def _log_ratios(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float) -> tuple[Tensor, Tensor, Tensor]:
+    """``r = log D(uv) - log z`` ``[B, N]``, the points used ``[B, N]`` and each image's median of ``r``
+    over them ``[B]`` (detached; NaN for an image without points)."""
+    if depth.ndim != 4 or depth.shape[1] != 1:
+        raise ValueError(f"depth must be [B, 1, H, W], got {tuple(depth.shape)}")
+    B = depth.shape[0]
+    if uv.shape[0] != B or uv.ndim != 3 or uv.shape[-1] != 2:
+        raise ValueError(f"uv must be [B={B}, N, 2], got {tuple(uv.shape)}")
+    if tuple(z.shape) != tuple(uv.shape[:2]) or tuple(valid.shape) != tuple(uv.shape[:2]):
+        raise ValueError(f"z and valid must be [B, N] = {tuple(uv.shape[:2])}, got {tuple(z.shape)}, "
+                         f"{tuple(valid.shape)}")
+    grid = (uv.to(depth.dtype) * 2.0 - 1.0)[:, :, None, :]  # [B, N, 1, 2], align_corners=False convention
+    at = F.grid_sample(depth, grid, mode="bilinear", padding_mode="border", align_corners=False)[:, 0, :, 0]
+    keep = valid.to(torch.bool) & (z > 0)
+    r = torch.log(at.clamp_min(eps)) - torch.log(z.to(depth.dtype).clamp_min(eps))
+    centre = torch.nanmedian(r.detach().masked_fill(~keep, float("nan")), dim=1).values  # [B]
+    return r, keep, centre
+
+
+def pose_length_loss(
+    translation: Tensor, depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, min_points: int = 8,
+    eps: float = 1e-6,
+) -> Tensor:
+    """The step's length in the depth's own units, from the two views' triangulated tracks: per image
+    ``| log |t| - median_i (log D(uv_i) - log z_i) |``, the mean over images with ``min_points`` points.
+
+    The tracks of the pair ``t -> t+1`` are triangulated with a unit baseline, so where the predicted depth
+    ``D`` is ``s`` times their depth ``z`` the camera moved ``s`` in ``D``'s units. Two views alone fix no
+    length; with the depth network's scale, consistent over a clip, they fix every step's, including how
+    it changes from one step to the next, which the photometric loss alone left unlearnt on the synthetic
+    benchmark's varied drive (a constant length through a stop, docs/results.md). The depth is detached:
+    this term teaches the pose, never the depth (the sparse depth term teaches the depth's shape).
+
+    Args:
+        translation: ``[B, 3]`` the predicted translation of ``T_{t -> t+1}`` (the source at offset +1).
+        depth, uv, z, valid: as :func:`sparse_depth_loss`, the points of the pair ``t -> t+1`` in view ``t``.
+
+    Returns:
+        A scalar (0 with a gradient of 0 when no image has enough points).
+    """
+    B = depth.shape[0]
+    if tuple(translation.shape) != (B, 3):
+        raise ValueError(f"translation must be [B={B}, 3], got {tuple(translation.shape)}")
+    _, keep, centre = _log_ratios(depth.detach(), uv, z, valid, eps)
+    use = keep.sum(dim=1) >= min_points
+    target = centre.nan_to_num(0.0)
+    err = (torch.log(translation.norm(dim=-1).clamp_min(eps)) - target).abs()
+    return (err * use.to(err.dtype)).sum() / use.sum().clamp(min=1)
 
 
 def sparse_depth_loss(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
@@ -108,19 +163,7 @@ def sparse_depth_loss(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: 
     Returns:
         A scalar (0 with a gradient of 0 when no point is valid).
     """
-    if depth.ndim != 4 or depth.shape[1] != 1:
-        raise ValueError(f"depth must be [B, 1, H, W], got {tuple(depth.shape)}")
-    B = depth.shape[0]
-    if uv.shape[0] != B or uv.ndim != 3 or uv.shape[-1] != 2:
-        raise ValueError(f"uv must be [B={B}, N, 2], got {tuple(uv.shape)}")
-    if tuple(z.shape) != tuple(uv.shape[:2]) or tuple(valid.shape) != tuple(uv.shape[:2]):
-        raise ValueError(f"z and valid must be [B, N] = {tuple(uv.shape[:2])}, got {tuple(z.shape)}, "
-                         f"{tuple(valid.shape)}")
-    grid = (uv.to(depth.dtype) * 2.0 - 1.0)[:, :, None, :]  # [B, N, 1, 2], align_corners=False convention
-    at = F.grid_sample(depth, grid, mode="bilinear", padding_mode="border", align_corners=False)[:, 0, :, 0]
-    keep = valid.to(torch.bool) & (z > 0)
-    r = torch.log(at.clamp_min(eps)) - torch.log(z.to(depth.dtype).clamp_min(eps))
-    centre = torch.nanmedian(r.detach().masked_fill(~keep, float("nan")), dim=1).values  # [B]
+    r, keep, centre = _log_ratios(depth, uv, z, valid, eps)
     w = keep.to(depth.dtype)
     count = w.sum(dim=1)
     per_image = ((r - centre.nan_to_num(0.0)[:, None]).abs() * w).sum(dim=1) / count.clamp(min=1.0)  # 0 if none

@@ -146,7 +146,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     report = evaluate_pose(
         est.predict, TargetFrames(ds), gt, mode=est.pose_mode,
         num_frames=est.num_frames if est.pose_mode == "all" else 2, out_dir=out, two_view=pairs,
-        pose_prior=pairs if needs_two_view(est) else None,
+        pose_prior=pairs if needs_two_view(est) else None, prior=est.pose_prior,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)

@@ -388,6 +388,7 @@ def _pose(args: argparse.Namespace) -> int:
         out_dir=args.out,
         two_view=two_view,
         pose_prior=two_view if on_prior else None,
+        prior=estimator.pose_prior if on_prior else "two_view",
     )
     print(report.markdown())
     print(

@@ -94,13 +94,14 @@ def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dic
     return out
 
 
-def poses_on_two_view(T: np.ndarray, pairs: Sequence) -> np.ndarray:
-    """``T_{i->i+1}`` of the network put on each pair's two-view pose (undecided pairs: the network's)."""
+def poses_on_two_view(T: np.ndarray, pairs: Sequence, prior: str = "two_view") -> np.ndarray:
+    """``T_{i->i+1}`` of the network put on each pair's two-view pose (undecided pairs: the network's);
+    ``prior`` is the network's ``objective.pose_prior``."""
     from dipe.teacher import pose_on_prior
 
-    prior = torch.from_numpy(np.stack([np.asarray(p.T, dtype=np.float64) for p in pairs]))
+    T_prior = torch.from_numpy(np.stack([np.asarray(p.T, dtype=np.float64) for p in pairs]))
     valid = torch.tensor([bool(p.ok) for p in pairs])
-    return pose_on_prior(torch.from_numpy(T), prior, valid).numpy()
+    return pose_on_prior(torch.from_numpy(T), T_prior, valid, rotation_only=prior == "two_view_rotation").numpy()
 
 
 class _FrameCache:
@@ -233,6 +234,7 @@ def evaluate_pose(
     plot: bool = True,
     two_view: Sequence | None = None,
     pose_prior: Sequence | None = None,
+    prior: str = "two_view",
 ) -> PoseReport:
     """Evaluate a pose network on one sequence, beside zero motion, constant velocity and (when
     ``two_view`` is given) classical two-view geometry.
@@ -245,6 +247,7 @@ def evaluate_pose(
             :func:`dipe.evaluation.two_view_reference.two_view_pairs`; ``None`` leaves the reference out.
         pose_prior: the same pairs for a network trained with ``objective.pose_prior: two_view`` ("pairs"
             mode): its poses are put on them (:func:`dipe.teacher.pose_on_prior`) before anything is scored.
+        prior: that network's ``objective.pose_prior`` (``two_view`` or ``two_view_rotation``).
     """
     check_pose_mode(mode, num_frames)
     gt_poses = np.asarray(gt_poses, dtype=np.float64)
@@ -262,7 +265,7 @@ def evaluate_pose(
     if mode == "pairs":
         T = _run(predict_fn, [[i, i + 1] for i in range(N - 1)], (0, 1), cache, batch_size)[:, 0]
         if pose_prior is not None:
-            T = poses_on_two_view(T, pose_prior)
+            T = poses_on_two_view(T, pose_prior, prior)
         traj = chain_relative_poses(T)
         pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
     else:

@@ -245,7 +245,7 @@ class PoseEstimator(_Estimator):
         self.pose_mode = config.model.pose_mode
         self.num_frames = len(config.data.offsets)
         self.offsets = tuple(config.data.offsets)
-        # "two_view": the network's poses are corrections to two-view geometry's, which the caller supplies
+        # not "none": the network's poses are corrections to two-view geometry's, which the caller supplies
         # (dipe.evaluation.pose.evaluate_pose(pose_prior=...)); alone they are not a camera motion
         self.pose_prior = config.objective.pose_prior
 
@@ -293,6 +293,7 @@ class PoseEstimator(_Estimator):
 
 
 def needs_two_view(pose_model: object) -> bool:
-    """Whether a pose model's outputs are corrections to two-view geometry (``objective.pose_prior:
-    two_view``) that the caller must put on the pairs' geometry; an ONNX or stand-in model never is."""
-    return getattr(pose_model, "pose_prior", "none") == "two_view"
+    """Whether a pose model's outputs are corrections to two-view geometry (``objective.pose_prior``
+    ``two_view`` or ``two_view_rotation``) that the caller must put on the pairs' geometry; an ONNX or
+    stand-in model never is."""
+    return getattr(pose_model, "pose_prior", "none") != "none"

@@ -29,5 +29,6 @@ def build_networks(config: RunConfig, pretrained: str | None = None) -> tuple[to
         num_layers=config.model.pose_num_layers,
         pretrained=weights,
         input_downsample=config.model.pose_downsample,
+        translation_scale=config.model.pose_translation_scale,
     )
     return depth_net, pose_net

@@ -8,6 +8,7 @@ source directly as target -> source.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -42,13 +43,19 @@ class PoseOutput:
 
 
 class PoseDecoder(nn.Module):
-    """Stride-32 features ``[N, C, h, w]`` -> ``[N, num_outputs, 6]`` (axis-angle, translation) * 0.01."""
+    """Stride-32 features ``[N, C, h, w]`` -> ``[N, num_outputs, 6]``: axis-angle * 0.01 and translation *
+    ``translation_scale`` (0.01 too by default, the paper's)."""
 
-    def __init__(self, in_channels: int, num_outputs: int = 1, width: int = 256) -> None:
+    def __init__(
+        self, in_channels: int, num_outputs: int = 1, width: int = 256, translation_scale: float = POSE_SCALE
+    ) -> None:
         super().__init__()
         if num_outputs < 1:
             raise ValueError(f"num_outputs must be >= 1, got {num_outputs}")
+        if not (translation_scale > 0 and math.isfinite(translation_scale)):
+            raise ValueError(f"translation_scale must be a finite number > 0, got {translation_scale!r}")
         self.num_outputs = num_outputs
+        self.translation_scale = float(translation_scale)
         self.squeeze = nn.Conv2d(in_channels, width, kernel_size=1)
         self.convs = nn.Sequential(
             nn.ReLU(inplace=True),
@@ -60,8 +67,10 @@ class PoseDecoder(nn.Module):
         )
 
     def forward(self, feature: Tensor) -> Tensor:
-        out = self.convs(self.squeeze(feature)).mean(dim=(2, 3))
-        return POSE_SCALE * out.reshape(-1, self.num_outputs, 6)
+        out = self.convs(self.squeeze(feature)).mean(dim=(2, 3)).reshape(-1, self.num_outputs, 6)
+        if self.translation_scale == POSE_SCALE:
+            return POSE_SCALE * out
+        return torch.cat([POSE_SCALE * out[..., :3], self.translation_scale * out[..., 3:]], dim=-1)
 
 
 class PoseNet(nn.Module):
@@ -78,6 +87,11 @@ class PoseNet(nn.Module):
             finiteness check's device sync in a training loop.
         input_downsample: frames are average-pooled by this factor before the encoder (1: none, the
             paper's; ``model.pose_downsample``). Motion is a global quantity; 2 makes the encoder 4x cheaper.
+        translation_scale: the decoder's factor on the translation (``model.pose_translation_scale``). With
+            the paper's 0.01 a from-scratch network starts near zero translation, and in a short run stays
+            about 100x below the metric steps, so its depth, in the same units, sits 100x below metric
+            too, where the depth range's lower end (``objective.min_depth`` 0.1) cuts off everything
+            nearer than about 10 m (docs/results.md#the-translations-scale).
     """
 
     def __init__(
@@ -88,6 +102,7 @@ class PoseNet(nn.Module):
         pretrained: bool | str | os.PathLike | None = "auto",
         validate: bool = True,
         input_downsample: int = 1,
+        translation_scale: float = POSE_SCALE,
     ) -> None:
         super().__init__()
         if mode not in POSE_MODES:
@@ -106,7 +121,8 @@ class PoseNet(nn.Module):
             num_layers, num_input_images=self.num_input_images, pretrained=pretrained
         )
         self.decoder = PoseDecoder(
-            self.encoder.channels[-1], num_outputs=1 if mode == "pairs" else num_frames - 1
+            self.encoder.channels[-1], num_outputs=1 if mode == "pairs" else num_frames - 1,
+            translation_scale=translation_scale,
         )
 
     @property

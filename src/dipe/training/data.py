@@ -162,7 +162,7 @@ def build_datasets(config: RunConfig, with_val: bool = True) -> RunDatasets:
     d = config.data
     train = build_dataset(d.dataset, d.root, d.train_split, d.offsets, d.height, d.width, d.options)
     prior = config.objective.pose_prior != "none"
-    sparse = config.objective.sparse_depth_weight > 0
+    sparse = config.objective.sparse_depth_weight > 0 or config.objective.pose_length_weight > 0
     if config.objective.pose_teacher_weight > 0 or prior or sparse:
         from dipe.data.teacher import TwoViewTeacher
 

@@ -103,6 +103,8 @@ def step_scalars(out: StepOutput) -> dict[str, Tensor]:
         scalars["pose_teacher"] = out.teacher_loss
     if out.sparse_depth_loss is not None:
         scalars["sparse_depth"] = out.sparse_depth_loss
+    if out.pose_length_loss is not None:
+        scalars["pose_length"] = out.pose_length_loss
     return scalars
 
 

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from dipe.data.sample import Batch
 from dipe.geometry import disp_to_depth
 from dipe.objective import ObjectiveConfig, ObjectiveOutput, dipe_objective, image_pyramid
-from dipe.teacher import pose_on_prior, pose_teacher_loss, sparse_depth_loss
+from dipe.teacher import pose_length_loss, pose_on_prior, pose_teacher_loss, sparse_depth_loss
 
 __all__ = ["StepOutput", "compute_losses"]
 
@@ -35,6 +35,8 @@ class StepOutput:
             detached; None when the teacher is off or the batch carries no teacher poses.
         sparse_depth_loss: the sparse depth term before its weight (:func:`dipe.teacher.sparse_depth_loss`),
             detached; None when it is off or the batch carries no points.
+        pose_length_loss: the step-length term before its weight (:func:`dipe.teacher.pose_length_loss`),
+            detached; None when it is off, the batch carries no points or has no source at offset +1.
     """
 
     loss: Tensor
@@ -43,6 +45,7 @@ class StepOutput:
     T_target_to_source: Tensor
     teacher_loss: Tensor | None = None
     sparse_depth_loss: Tensor | None = None
+    pose_length_loss: Tensor | None = None
 
 
 def compute_losses(
@@ -66,8 +69,9 @@ def compute_losses(
     with torch.autocast(device_type=batch.frames.device.type, enabled=False):
         disps32 = [d.float() for d in disps]
         T = pose.T_target_to_source.float()
-        if config.pose_prior == "two_view" and batch.teacher_T is not None:
-            T = pose_on_prior(T, batch.teacher_T, batch.teacher_valid)
+        if config.pose_prior != "none" and batch.teacher_T is not None:
+            T = pose_on_prior(T, batch.teacher_T, batch.teacher_valid,
+                              rotation_only=config.pose_prior == "two_view_rotation")
         pyramid = image_pyramid(batch.frames.float(), config.num_scales)
         objective = objective_fn(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
         loss, teacher = objective.loss, None
@@ -75,11 +79,18 @@ def compute_losses(
             teacher = pose_teacher_loss(T, batch.teacher_T, batch.teacher_valid)
             loss = loss + config.pose_teacher_weight * teacher
             teacher = teacher.detach()
-        sparse = None
-        if config.sparse_depth_weight > 0 and batch.sparse_uv is not None:
+        sparse = length = None
+        if batch.sparse_uv is not None and (config.sparse_depth_weight > 0 or config.pose_length_weight > 0):
             _, depth = disp_to_depth(disps32[0], config.min_depth, config.max_depth)
-            sparse = sparse_depth_loss(depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
-            loss = loss + config.sparse_depth_weight * sparse
-            sparse = sparse.detach()
+            if config.sparse_depth_weight > 0:
+                sparse = sparse_depth_loss(depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+                loss = loss + config.sparse_depth_weight * sparse
+                sparse = sparse.detach()
+            sources = list(batch.source_offsets)
+            if config.pose_length_weight > 0 and 1 in sources:  # the points are those of the pair t -> t+1
+                t_next = T[:, sources.index(1), :3, 3]
+                length = pose_length_loss(t_next, depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+                loss = loss + config.pose_length_weight * length
+                length = length.detach()
     return StepOutput(loss=loss, objective=objective, disps=disps32, T_target_to_source=T, teacher_loss=teacher,
-                      sparse_depth_loss=sparse)
+                      sparse_depth_loss=sparse, pose_length_loss=length)

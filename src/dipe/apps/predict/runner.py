@@ -200,7 +200,7 @@ class _Runner:
                 if pairs is None:
                     raise InputError("this pose network corrects two-view geometry (objective.pose_prior) "
                                      "and needs OpenCV: pip install opencv-python-headless")
-                T_next = poses_on_two_view(T_next, pairs)
+                T_next = poses_on_two_view(T_next, pairs, pose_model.pose_prior)
             poses = chain_relative_poses(T_next)
             poses[:, :3, 3] *= scale
             reference = self.two_view_path(pairs, poses)
