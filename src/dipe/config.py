@@ -101,8 +101,8 @@ class ModelConfig:
     # The pose network sees its frames average-pooled by this factor (1: full resolution, the paper's). Its
     # encoder was half of the demo step's convolutions; 2 makes that part 4x cheaper (docs/decisions.md).
     pose_downsample: int = 1
-    # The pose decoder's factor on the translation (0.01, the paper's, as on the rotation). Not the paper above
-    # 0.01: it sets the units the networks' depth starts in, against objective.min_depth (docs/results.md).
+    # The pose decoder's factor on the translation (0.01, the paper's, as on the rotation; any other value is
+    # not the paper): how large the first steps are against the depth range (docs/results.md).
     pose_translation_scale: float = 0.01
     # A dipe checkpoint whose network weights start the run, with a fresh optimiser, schedule and step
     # counter (fine-tuning, warm-started ablations); empty: ImageNet or scratch per ``pretrained``.

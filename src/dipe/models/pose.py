@@ -87,11 +87,10 @@ class PoseNet(nn.Module):
             finiteness check's device sync in a training loop.
         input_downsample: frames are average-pooled by this factor before the encoder (1: none, the
             paper's; ``model.pose_downsample``). Motion is a global quantity; 2 makes the encoder 4x cheaper.
-        translation_scale: the decoder's factor on the translation (``model.pose_translation_scale``). With
-            the paper's 0.01 a from-scratch network starts near zero translation, and in a short run stays
-            about 100x below the metric steps, so its depth, in the same units, sits 100x below metric
-            too, where the depth range's lower end (``objective.min_depth`` 0.1) cuts off everything
-            nearer than about 10 m (docs/results.md#the-translations-scale).
+        translation_scale: the decoder's factor on the translation (``model.pose_translation_scale``; 0.01,
+            the paper's, as on the rotation). It sets how large the first steps are against the depth
+            range, and so which units a from-scratch depth network settles in (a median-scaling factor of
+            20-100 on the synthetic benchmark); docs/results.md#ego-motion-on-the-varied-drive measures it.
     """
 
     def __init__(
