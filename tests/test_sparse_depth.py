@@ -248,3 +248,22 @@ def test_a_training_step_adds_the_weighted_step_length_term_on_the_next_frame():
     assert compute_losses(back, depth_net, pose_net, ObjectiveConfig(pose_length_weight=2.0)).pose_length_loss is None
     with pytest.raises(ValueError, match="pose_length_weight"):
         ObjectiveConfig(pose_length_weight=-1.0)
+
+
+def test_a_step_against_the_two_views_direction_gets_no_length_pull():
+    """Tracks in front of both cameras fix the step's sign: a backwards step of the right length would
+    score 0 on its length alone, so it is left out rather than held there."""
+    from dipe.teacher import pose_length_loss
+
+    uv = torch.rand(2, 20, 2)
+    z = torch.full((2, 20), 2.0)
+    valid = torch.ones(2, 20, dtype=torch.bool)
+    t = torch.tensor([[0.0, 0.0, -1.5], [0.0, 0.0, 1.5]], requires_grad=True)  # target 3 for both
+    forward = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0]])
+    assert float(pose_length_loss(t, _uniform(6.0, b=2), uv, z, valid).detach()) == pytest.approx(math.log(2))
+    got = pose_length_loss(t, _uniform(6.0, b=2), uv, z, valid, direction=forward)
+    assert float(got.detach()) == pytest.approx(math.log(2))  # the mean over the one image that agrees
+    got.backward()
+    assert float(t.grad[0].abs().sum()) == 0.0 and float(t.grad[1, 2]) < 0
+    with pytest.raises(ValueError, match="direction must be"):
+        pose_length_loss(t, _uniform(6.0, b=2), uv, z, valid, direction=forward[:1])

@@ -115,7 +115,7 @@ def _log_ratios(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float)
 
 def pose_length_loss(
     translation: Tensor, depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, min_points: int = 8,
-    eps: float = 1e-6,
+    eps: float = 1e-6, direction: Tensor | None = None,
 ) -> Tensor:
     """The step's length in the depth's own units, from the two views' triangulated tracks: per image
     ``| log |t| - median_i (log D(uv_i) - log z_i) |``, the mean over images with ``min_points`` points.
@@ -127,9 +127,14 @@ def pose_length_loss(
     benchmark's varied drive (a constant length through a stop, docs/results.md). The depth is detached:
     this term teaches the pose, never the depth (the sparse depth term teaches the depth's shape).
 
+    The length ignores the step's sign, so an image whose step points against the two views' ``direction``
+    (the tracks lie in front of both cameras only along it) is left out: otherwise, from a random start,
+    the term can grow a step backwards that neither the teacher nor the prior then turns round.
+
     Args:
         translation: ``[B, 3]`` the predicted translation of ``T_{t -> t+1}`` (the source at offset +1).
         depth, uv, z, valid: as :func:`sparse_depth_loss`, the points of the pair ``t -> t+1`` in view ``t``.
+        direction: ``[B, 3]`` the two views' translation of that pair (any length), or None.
 
     Returns:
         A scalar (0 with a gradient of 0 when no image has enough points).
@@ -137,8 +142,12 @@ def pose_length_loss(
     B = depth.shape[0]
     if tuple(translation.shape) != (B, 3):
         raise ValueError(f"translation must be [B={B}, 3], got {tuple(translation.shape)}")
+    if direction is not None and tuple(direction.shape) != (B, 3):
+        raise ValueError(f"direction must be [B={B}, 3], got {tuple(direction.shape)}")
     _, keep, centre = _log_ratios(depth.detach(), uv, z, valid, eps)
     use = keep.sum(dim=1) >= min_points
+    if direction is not None:
+        use = use & ((translation.detach() * direction.to(translation.dtype)).sum(dim=-1) > 0)
     target = centre.nan_to_num(0.0)
     err = (torch.log(translation.norm(dim=-1).clamp_min(eps)) - target).abs()
     return (err * use.to(err.dtype)).sum() / use.sum().clamp(min=1)

@@ -88,8 +88,12 @@ def compute_losses(
                 sparse = sparse.detach()
             sources = list(batch.source_offsets)
             if config.pose_length_weight > 0 and 1 in sources:  # the points are those of the pair t -> t+1
-                t_next = T[:, sources.index(1), :3, 3]
-                length = pose_length_loss(t_next, depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid)
+                k = sources.index(1)
+                t_next = T[:, k, :3, 3]
+                # The points come from the same decided pair as the teacher's pose (TwoViewTeacher).
+                direction = None if batch.teacher_T is None else batch.teacher_T[:, k, :3, 3]
+                length = pose_length_loss(t_next, depth, batch.sparse_uv, batch.sparse_depth, batch.sparse_valid,
+                                          direction=direction)
                 loss = loss + config.pose_length_weight * length
                 length = length.detach()
     return StepOutput(loss=loss, objective=objective, disps=disps32, T_target_to_source=T, teacher_loss=teacher,
