@@ -531,7 +531,7 @@ def test_a_cap_shorter_than_the_first_step_writes_a_report_that_no_step_finished
     assert not (out / "train" / "dipe_stage_done.json").exists()  # not a finished run: a rerun tries again
 
 
-def test_a_demo_on_the_rotation_prior_scores_the_poses_put_on_two_view_geometry(demo_run, tmp_path):
+def test_a_demo_on_the_rotation_prior_scores_the_poses_put_on_two_view_geometry(demo_run, tmp_path, monkeypatch):
     """A pose network trained on ``objective.pose_prior: two_view_rotation`` only means something on the
     two views' rotations; the demo's pose table must score it so, as ``evaluate_pose`` does by hand."""
     pytest.importorskip("cv2")
@@ -558,3 +558,10 @@ def test_a_demo_on_the_rotation_prior_scores_the_poses_put_on_two_view_geometry(
     alone = evaluate_pose(est.predict, TargetFrames(test), seq.poses.double().numpy(), **args)
     assert got["ate_mean"] == pytest.approx(on.ate_mean, rel=1e-9)
     assert abs(on.ate_mean - alone.ate_mean) > 1e-9
+    # Without OpenCV there is no prior to put the poses on: one clear error, never the raw network's score.
+    import dipe.apps.pipeline.evaluate as evaluation
+
+    monkeypatch.setattr(evaluation, "_two_view", lambda *a, **k: None)
+    with pytest.raises(RuntimeError, match="two_view_rotation.*opencv-python-headless"):
+        evaluation.evaluate_run(out / "train" / "checkpoints" / "last.ckpt", data, tmp_path / "eval2",
+                                progress=False, printer=lambda _: None)

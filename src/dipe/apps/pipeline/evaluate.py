@@ -157,7 +157,7 @@ def evaluate_run(
         if on_prior and two_view is None:
             raise RuntimeError(
                 f"{checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
-                "two_view) and needs it to give poses: pip install opencv-python-headless"
+                f"{pose_est.pose_prior}) and needs it to give poses: pip install opencv-python-headless"
             )
         report = evaluate_pose(
             pose_est.predict,
