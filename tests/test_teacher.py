@@ -167,21 +167,43 @@ def test_the_prior_passes_gradient_only_to_the_length_along_its_direction():
         ObjectiveConfig(pose_prior="gps")
 
 
-def test_a_training_step_puts_the_network_poses_on_the_prior():
+def _step_on_prior(pose_prior: str, valid: list[bool]):
+    """One training step's poses without and with ``objective.pose_prior`` on a batch of two samples."""
     from dipe.data.sample import Sample, collate
     from dipe.models import DepthNet, PoseNet
     from dipe.objective import ObjectiveConfig
-    from dipe.teacher import pose_on_prior
     from dipe.training.step import compute_losses
 
     torch.manual_seed(0)
     K = torch.tensor([[0.6, 0, 0.5], [0, 1.2, 0.5], [0, 0, 1]])
     prior = torch.stack([_T(4.0, (0.0, 0.0, -1.0)), _T(-4.0, (0.1, 0.0, 1.0))]).float()
-    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, teacher_T=prior, teacher_valid=torch.tensor([True, False]))
+    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, teacher_T=prior, teacher_valid=torch.tensor(valid))
     batch = collate([s, s])
     depth, pose = DepthNet(pretrained=False).eval(), PoseNet(pretrained=False).eval()
     plain = compute_losses(batch, depth, pose, ObjectiveConfig())
-    on = compute_losses(batch, depth, pose, ObjectiveConfig(pose_prior="two_view"))
+    on = compute_losses(batch, depth, pose, ObjectiveConfig(pose_prior=pose_prior))
+    return batch, plain, on
+
+
+def _turning_drive(N: int = 12) -> tuple[list[np.ndarray], np.ndarray]:
+    """``T_{i->i+1}`` of a camera moving 1 m forward and turning 6 degrees per frame, and its poses."""
+    rel = [_T(6.0, (0.0, 0.0, -1.0)).numpy() for _ in range(N - 1)]
+    gt = [np.eye(4)]
+    for T in rel:
+        gt.append(gt[-1] @ np.linalg.inv(T))
+    return rel, np.stack(gt)
+
+
+def _one_metre_forward(frames, offsets):
+    T = torch.eye(4).repeat(frames.shape[0], 1, 1, 1)
+    T[..., 2, 3] = -1.0  # T_{i->i+1} of a camera moving forward: the point ahead comes 1 m closer
+    return T
+
+
+def test_a_training_step_puts_the_network_poses_on_the_prior():
+    from dipe.teacher import pose_on_prior
+
+    batch, plain, on = _step_on_prior("two_view", [True, False])
     expect = pose_on_prior(plain.T_target_to_source, batch.teacher_T, batch.teacher_valid)
     assert torch.allclose(on.T_target_to_source, expect, atol=1e-6)
     assert torch.equal(on.T_target_to_source[:, 1], plain.T_target_to_source[:, 1])  # undecided: the network's
@@ -193,25 +215,14 @@ def test_a_pose_evaluation_on_the_prior_scores_the_corrected_poses():
     straight line; put on the true pairs' rotation and direction it is the path itself (ATE 0)."""
     from dipe.evaluation.pose import evaluate_pose
 
-    N = 12
-    rel = [_T(6.0, (0.0, 0.0, -1.0)).numpy() for _ in range(N - 1)]  # T_{i->i+1}: forward, turning
-    gt = [np.eye(4)]
-    for T in rel:
-        gt.append(gt[-1] @ np.linalg.inv(T))
-    gt = np.stack(gt)
+    rel, gt = _turning_drive()
     pairs = [PairGeometry(True, "", T, 100, 90, 0.9, 6.0, 3.0, 3.0) for T in rel]
-
-    def forward(frames, offsets):
-        T = torch.eye(4).repeat(frames.shape[0], 1, 1, 1)
-        T[..., 2, 3] = -1.0  # T_{i->i+1} of a camera moving forward: the point ahead comes 1 m closer
-        return T
-
-    frames = [torch.zeros(3, 8, 8)] * N
-    alone = evaluate_pose(forward, frames, gt, plot=False)
-    on = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs)
+    frames = [torch.zeros(3, 8, 8)] * len(gt)
+    alone = evaluate_pose(_one_metre_forward, frames, gt, plot=False)
+    on = evaluate_pose(_one_metre_forward, frames, gt, plot=False, pose_prior=pairs)
     assert alone.ate_mean > 0.05 and on.ate_mean < 1e-6
     with pytest.raises(ValueError, match="one pair geometry per neighbouring pair"):
-        evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs[:-1])
+        evaluate_pose(_one_metre_forward, frames, gt, plot=False, pose_prior=pairs[:-1])
 
 
 def test_the_synthetic_benchmark_gets_teacher_poses_like_a_frame_folder(tmp_path):
@@ -256,43 +267,21 @@ def test_the_rotation_prior_keeps_the_networks_whole_translation():
 def test_a_training_step_and_a_pose_evaluation_use_the_rotation_prior():
     """The step puts the network's poses on the prior's rotation only; the evaluation, told the network's
     prior, scores a '1 m forward' network on a turning drive as the path itself."""
-    from dipe.data.sample import Sample, collate
     from dipe.evaluation.pose import evaluate_pose
-    from dipe.models import DepthNet, PoseNet
-    from dipe.objective import ObjectiveConfig
     from dipe.teacher import pose_on_prior
-    from dipe.training.step import compute_losses
 
-    torch.manual_seed(0)
-    K = torch.tensor([[0.6, 0, 0.5], [0, 1.2, 0.5], [0, 0, 1]])
-    prior = torch.stack([_T(4.0, (0.0, 0.0, -1.0)), _T(-4.0, (0.1, 0.0, 1.0))]).float()
-    s = Sample(torch.rand(3, 3, 64, 128), (0, -1, 1), K, teacher_T=prior, teacher_valid=torch.tensor([True, True]))
-    batch = collate([s, s])
-    depth, pose = DepthNet(pretrained=False).eval(), PoseNet(pretrained=False).eval()
-    plain = compute_losses(batch, depth, pose, ObjectiveConfig())
-    on = compute_losses(batch, depth, pose, ObjectiveConfig(pose_prior="two_view_rotation"))
+    batch, plain, on = _step_on_prior("two_view_rotation", [True, True])
     expect = pose_on_prior(plain.T_target_to_source, batch.teacher_T, batch.teacher_valid, rotation_only=True)
     assert torch.allclose(on.T_target_to_source, expect, atol=1e-6)
     assert torch.equal(on.T_target_to_source[..., :3, 3], plain.T_target_to_source[..., :3, 3])
 
-    N = 12
-    rel = [_T(6.0, (0.0, 0.0, -1.0)).numpy() for _ in range(N - 1)]
-    gt = [np.eye(4)]
-    for T in rel:
-        gt.append(gt[-1] @ np.linalg.inv(T))
-    gt = np.stack(gt)
+    rel, gt = _turning_drive()
     # Two views with the right rotation and a wrong direction (half to the side): only the rotation is used.
     wrong = [T.copy() for T in rel]
     for T in wrong:
         T[:3, 3] = [0.7, 0.0, -0.7]
     pairs = [PairGeometry(True, "", T, 100, 90, 0.9, 6.0, 3.0, 3.0) for T in wrong]
-
-    def forward(frames, offsets):
-        T = torch.eye(4).repeat(frames.shape[0], 1, 1, 1)
-        T[..., 2, 3] = -1.0
-        return T
-
-    frames = [torch.zeros(3, 8, 8)] * N
-    rot = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs, prior="two_view_rotation")
-    full = evaluate_pose(forward, frames, gt, plot=False, pose_prior=pairs)
+    frames = [torch.zeros(3, 8, 8)] * len(gt)
+    rot = evaluate_pose(_one_metre_forward, frames, gt, plot=False, pose_prior=pairs, prior="two_view_rotation")
+    full = evaluate_pose(_one_metre_forward, frames, gt, plot=False, pose_prior=pairs)
     assert rot.ate_mean < 1e-6 and full.ate_mean > 0.05
