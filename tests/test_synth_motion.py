@@ -26,14 +26,25 @@ def _digest(*arrays: np.ndarray) -> str:
     return h.hexdigest()[:16]
 
 
+def _fingerprint(*arrays: np.ndarray) -> list[float]:
+    """Sum, sum of squares and one weighted sum of the arrays' values: a changed random draw or formula moves
+    them by far more than 1e-9 relative; last-bit rounding, which differs between CPU kinds (numpy picks its
+    sin and cos kernels by the CPU's vector instructions), does not."""
+    flat = np.concatenate([np.ravel(a).astype(np.float64) for a in arrays])
+    return [float(flat.sum()), float(np.square(flat).sum()), float(np.dot(flat, np.cos(0.7 * np.arange(flat.size))))]
+
+
 # Digests of the code before ego_motion existed (the same script was run before and after the change).
 PINNED = {
     "tiny 64x32 frames": "4dc70914e3ad5b6f",
     "tiny 64x32 poses": "1d1093bbc441099e",
     "demo test 000": "58c8ecfbc937b38d",
     "demo test 001": "7ab911f1ecdde764",
-    "demo traffic 3, train 002": "5e9a3765bf4fb19d",
 }
+# The traffic-3 sequence's camera, street and movers by _fingerprint: their byte digest (5e9a3765bf4fb19d,
+# taken before ego_motion existed) held on the AMD Zen 4 (AVX-512) it was taken on and not on a Zen 3 (AVX2),
+# the other digests on both. The fingerprint was taken on the Zen 3 from the same code.
+PINNED_MOVERS = [116693.64254219443, 27484735.165821403, 141.45568559061493]
 
 
 def test_straight_is_the_benchmark_as_it_was():
@@ -51,7 +62,7 @@ def test_straight_is_the_benchmark_as_it_was():
         assert _digest(scene.camera.poses(), scene.static.centre, scene.static.half) == PINNED[f"demo test 00{i}"]
     dense = sequence_scene(SynthConfig.preset("demo", traffic=3.0, ego_motion="straight"), "train", 2)
     movers = [m.z for m in dense.movers] + [m.lat for m in dense.movers]
-    assert _digest(dense.camera.poses(), dense.static.centre, *movers) == PINNED["demo traffic 3, train 002"]
+    assert _fingerprint(dense.camera.poses(), dense.static.centre, *movers) == pytest.approx(PINNED_MOVERS, rel=1e-9)
 
 
 def test_the_presets_drive_straight_and_old_records_read_as_straight():
