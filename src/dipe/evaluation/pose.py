@@ -27,7 +27,7 @@ from torch import Tensor
 
 from dipe.evaluation.metrics import kitti_segment_errors, trajectory_distances, umeyama_alignment
 from dipe.evaluation.report import atomic_write_text, markdown_table, write_json
-from dipe.evaluation.snippets import _relative, chain_relative_poses, snippet_ates
+from dipe.evaluation.snippets import _relative, chain_relative_poses, snippet_ates, snippet_windows
 
 __all__ = [
     "PoseReport",
@@ -82,7 +82,7 @@ def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dic
     N = len(gt_poses)
     if N < snippet_length:
         raise ValueError(f"sequence of {N} frames is shorter than a snippet ({snippet_length})")
-    gt_snips = np.stack([gt_poses[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+    gt_snips = snippet_windows(gt_poses, snippet_length)
     speed = float(np.mean(np.linalg.norm(np.diff(gt_poses[:, :3, 3], axis=0), axis=1))) if N > 1 else 0.0
     still = np.tile(np.eye(4), (snippet_length, 1, 1))
     ahead = still.copy()
@@ -260,14 +260,14 @@ def evaluate_pose(
     if N < max(snippet_length, num_frames):
         raise ValueError(f"sequence of {N} frames is shorter than a snippet ({snippet_length}) or window")
     cache = _FrameCache(frames)
-    gt_snips = np.stack([gt_poses[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+    gt_snips = snippet_windows(gt_poses, snippet_length)
 
     if mode == "pairs":
         T = _run(predict_fn, [[i, i + 1] for i in range(N - 1)], (0, 1), cache, batch_size)[:, 0]
         if pose_prior is not None:
             T = poses_on_two_view(T, pose_prior, prior)
         traj = chain_relative_poses(T)
-        pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+        pred_snips = snippet_windows(traj, snippet_length)
     else:
         offsets = window_offsets(num_frames)
         c = num_frames // 2
@@ -292,7 +292,7 @@ def evaluate_pose(
             )
             gt_snips = np.stack([gt_poses[t - c : t + c + 1] for t in centres])
         else:
-            pred_snips = np.stack([traj[k : k + snippet_length] for k in range(N - snippet_length + 1)])
+            pred_snips = snippet_windows(traj, snippet_length)
 
     ates = snippet_ates(gt_snips, pred_snips)
     gt_rel = _relative(gt_poses)

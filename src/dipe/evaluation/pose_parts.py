@@ -14,12 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dipe.evaluation.snippets import snippet_ates
+from dipe.evaluation.metrics import _rotation_angle
+from dipe.evaluation.snippets import snippet_ates, snippet_windows
 
-__all__ = ["PART_SOURCES", "PoseErrorParts", "StepParts", "mix_steps", "pose_error_parts", "step_parts"]
+__all__ = ["PoseErrorParts", "StepParts", "mix_steps", "pose_error_parts", "step_parts"]
 
-PART_SOURCES = ("estimate", "truth")
-LENGTH_SOURCES = ("estimate", "truth", "constant")
+_SOURCES = ("estimate", "truth")
+_LENGTHS = ("estimate", "truth", "constant")
 
 
 @dataclass(frozen=True)
@@ -78,11 +79,6 @@ class PoseErrorParts:
         return [[*k, f"{self.ates[k]:.4f}"] for k in order]
 
 
-def _rotation_angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    cos = (np.einsum("nij,nij->n", a, b) - 1.0) / 2.0  # trace(a^T b)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-
-
 def pose_error_parts(pred_poses: np.ndarray, gt_poses: np.ndarray, snippet_length: int = 5) -> PoseErrorParts:
     """Decompose an estimate's snippet ATE against the ground truth (both camera-to-world ``[N, 4, 4]``)."""
     pred, gt = step_parts(pred_poses), step_parts(gt_poses)
@@ -93,22 +89,22 @@ def pose_error_parts(pred_poses: np.ndarray, gt_poses: np.ndarray, snippet_lengt
     if n < snippet_length:
         raise ValueError(f"trajectory of {n} poses is shorter than a snippet ({snippet_length})")
     truth = mix_steps(gt.rotation, gt.direction, gt.length)
-    gt_snips = np.stack([truth[k : k + snippet_length] for k in range(n - snippet_length + 1)])
+    gt_snips = snippet_windows(truth, snippet_length)
     sources = {"estimate": pred, "truth": gt}
     lengths = {"estimate": pred.length, "truth": gt.length, "constant": np.full_like(gt.length, gt.length.mean())}
     ates = {}
-    for r in PART_SOURCES:
-        for d in PART_SOURCES:
-            for length in LENGTH_SOURCES:
+    for r in _SOURCES:
+        for d in _SOURCES:
+            for length in _LENGTHS:
                 poses = mix_steps(sources[r].rotation, sources[d].direction, lengths[length])
-                snips = np.stack([poses[k : k + snippet_length] for k in range(n - snippet_length + 1)])
-                ates[(r, d, length)] = float(np.mean(snippet_ates(gt_snips, snips)))
+                ates[(r, d, length)] = float(np.mean(snippet_ates(gt_snips, snippet_windows(poses, snippet_length))))
     moving = (pred.length > 1e-12) & (gt.length > 1e-12)
     cos = np.sum(pred.direction[moving] * gt.direction[moving], axis=1)
     direction_error = float(np.median(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))) if moving.any() else np.nan
+    rotation_error = [_rotation_angle(a.T @ b) for a, b in zip(pred.rotation, gt.rotation, strict=True)]
     varies = all(np.std(x) > 1e-9 * max(np.mean(x), 1e-12) for x in (pred.length, gt.length))  # not round-off
     return PoseErrorParts(
-        rotation_error_deg=float(np.median(_rotation_angles_deg(pred.rotation, gt.rotation))),
+        rotation_error_deg=float(np.degrees(np.median(rotation_error))),
         direction_error_deg=direction_error,
         length_correlation=float(np.corrcoef(pred.length, gt.length)[0, 1]) if varies else float("nan"),
         ates=ates,

@@ -10,7 +10,7 @@ import numpy as np
 
 from dipe.evaluation.metrics import ate_snippet
 
-__all__ = ["chain_relative_poses", "snippet_ates"]
+__all__ = ["chain_relative_poses", "snippet_ates", "snippet_windows"]
 
 
 def chain_relative_poses(T_next: np.ndarray) -> np.ndarray:
@@ -22,6 +22,11 @@ def chain_relative_poses(T_next: np.ndarray) -> np.ndarray:
     for T in T_next:
         poses.append(poses[-1] @ np.linalg.inv(T))
     return np.stack(poses)
+
+
+def snippet_windows(poses: np.ndarray, snippet_length: int) -> np.ndarray:
+    """Every run of ``snippet_length`` consecutive poses: ``[N, 4, 4]`` -> ``[N - L + 1, L, 4, 4]``."""
+    return np.stack([poses[k : k + snippet_length] for k in range(len(poses) - snippet_length + 1)])
 
 
 def _relative(poses: np.ndarray) -> np.ndarray:
