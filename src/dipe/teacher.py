@@ -11,7 +11,12 @@ geometry could not decide carry ``valid = False`` and no loss.
 
 The prior (:func:`pose_on_prior`) goes further and takes the rotation and the direction from the two views
 outright: the pose network then corrects the rotation by a residual and gives only the translation's
-length, the one thing two views cannot know and the photometric loss can.
+length, the one thing two views cannot know and the photometric loss can. ``two_view_heading`` takes the
+rotation alone from the two views and the direction from the vehicle's motion instead (:func:`heading_direction`):
+a camera that looks along its direction of travel, on a path of constant curvature over one step, moves along
+its optical axis turned by half the step's rotation (the chord of an arc; Scaramuzza et al., "Real-time
+monocular visual odometry for on-road vehicles with 1-point RANSAC", ICRA 2009). That holds for a car's
+forward camera, not for a hand-held one.
 
 The sparse depth term (:func:`sparse_depth_loss`, ``objective.sparse_depth_weight``) is the same idea for
 depth: the two views' inlier tracks, triangulated (:class:`dipe.two_view.SparseDepth`), give the depth of a
@@ -27,9 +32,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["POSE_PRIORS", "pose_length_loss", "pose_on_prior", "pose_teacher_loss", "sparse_depth_loss"]
+__all__ = [
+    "POSE_PRIORS", "apply_pose_prior", "heading_direction", "pose_length_loss", "pose_on_prior", "pose_teacher_loss",
+    "sparse_depth_loss",
+]
 
-POSE_PRIORS = ("none", "two_view", "two_view_rotation")
+POSE_PRIORS = ("none", "two_view", "two_view_rotation", "two_view_heading")
 
 
 def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: float = 1e-6) -> Tensor:
@@ -59,8 +67,28 @@ def pose_teacher_loss(T_pred: Tensor, T_teacher: Tensor, valid: Tensor, eps: flo
     return ((rot + direction) * w).sum() / w.sum().clamp(min=1.0)
 
 
+def heading_direction(R: Tensor, eps: float = 1e-12) -> Tensor:
+    """``[..., 3]`` unit direction of the translation of a pose with rotation ``R`` ``[..., 3, 3]`` whose
+    camera moves along its optical axis on a circular arc: the axis ``(0, 0, 1)`` turned by half of ``R``.
+
+    The same rule holds for ``T_target_to_source`` of a source before or after the target (the inverse of a
+    step turns by minus its angle and its translation points the other way), so the sign is left to the
+    caller's length. The half rotation is the square root of ``R``'s unit quaternion ``(w, v)``:
+    ``(1 + w, v)``, normalised; differentiable for rotations below 180 degrees.
+    """
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"R must be [..., 3, 3], got {tuple(R.shape)}")
+    trace = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    w = 0.5 * torch.sqrt((1.0 + trace).clamp_min(eps))
+    v = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    v = v / (4.0 * w[..., None])
+    q = torch.cat([(1.0 + w)[..., None], v], -1)
+    qw, qx, qy, qz = (q / q.norm(dim=-1, keepdim=True)).unbind(-1)
+    return torch.stack([2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)], -1)
+
+
 def pose_on_prior(
-    T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e-6, rotation_only: bool = False
+    T_net: Tensor, T_prior: Tensor, valid: Tensor, eps: float = 1e-6, rotation_only: bool = False, heading: bool = False
 ) -> Tensor:
     """The network's pose on top of the two-view one: ``R = R_net R_prior`` and ``t = (t_net . u) u``, with
     ``u`` the prior's unit translation; where the prior is not ``valid`` the network's pose as it is.
@@ -70,6 +98,8 @@ def pose_on_prior(
     ``rotation_only`` (``objective.pose_prior: two_view_rotation``) keeps the network's whole translation:
     for footage whose two-view directions are worse than the network's own (small, low-texture frames,
     where the five-point direction of a forward motion is ill-conditioned) while its rotations are good.
+    ``heading`` (``two_view_heading``) takes ``u`` from the combined rotation instead
+    (:func:`heading_direction`): the prior's translation is not used at all.
 
     Args:
         T_net: ``[..., 4, 4]`` the pose network's ``T_target_to_source``.
@@ -81,17 +111,29 @@ def pose_on_prior(
                          f"{tuple(T_prior.shape)}")
     if tuple(valid.shape) != tuple(T_net.shape[:-2]):
         raise ValueError(f"valid must be {tuple(T_net.shape[:-2])}, got {tuple(valid.shape)}")
+    if rotation_only and heading:
+        raise ValueError("pose_on_prior: rotation_only and heading exclude each other")
     T_prior = T_prior.to(T_net.dtype)
-    u = T_prior[..., :3, 3]
+    R = T_net[..., :3, :3] @ T_prior[..., :3, :3]
+    u = heading_direction(R) if heading else T_prior[..., :3, 3]
     u = u / (u.norm(dim=-1, keepdim=True) + eps)
     t_net = T_net[..., :3, 3]
     length = (t_net * u).sum(dim=-1, keepdim=True)
     on = torch.zeros_like(T_net)
-    on[..., :3, :3] = T_net[..., :3, :3] @ T_prior[..., :3, :3]
+    on[..., :3, :3] = R
     on[..., :3, 3] = t_net if rotation_only else length * u
     on[..., 3, 3] = 1.0
     keep = valid.to(torch.bool)[..., None, None]
     return torch.where(keep, on, T_net)
+
+
+def apply_pose_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, prior: str) -> Tensor:
+    """:func:`pose_on_prior` for an ``objective.pose_prior`` name (one of :data:`POSE_PRIORS` but ``none``):
+    the one place that maps a name to what it keeps of the two views."""
+    if prior not in POSE_PRIORS or prior == "none":
+        raise ValueError(f"prior must be one of {POSE_PRIORS[1:]}, got {prior!r}")
+    return pose_on_prior(T_net, T_prior, valid, rotation_only=prior == "two_view_rotation",
+                         heading=prior == "two_view_heading")
 
 
 def _log_ratios(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float) -> tuple[Tensor, Tensor, Tensor]:

@@ -97,11 +97,11 @@ def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dic
 def poses_on_two_view(T: np.ndarray, pairs: Sequence, prior: str = "two_view") -> np.ndarray:
     """``T_{i->i+1}`` of the network put on each pair's two-view pose (undecided pairs: the network's);
     ``prior`` is the network's ``objective.pose_prior``."""
-    from dipe.teacher import pose_on_prior
+    from dipe.teacher import apply_pose_prior
 
     T_prior = torch.from_numpy(np.stack([np.asarray(p.T, dtype=np.float64) for p in pairs]))
     valid = torch.tensor([bool(p.ok) for p in pairs])
-    return pose_on_prior(torch.from_numpy(T), T_prior, valid, rotation_only=prior == "two_view_rotation").numpy()
+    return apply_pose_prior(torch.from_numpy(T), T_prior, valid, prior).numpy()
 
 
 class _FrameCache:

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from dipe.data.sample import Batch
 from dipe.geometry import disp_to_depth
 from dipe.objective import ObjectiveConfig, ObjectiveOutput, dipe_objective, image_pyramid
-from dipe.teacher import pose_length_loss, pose_on_prior, pose_teacher_loss, sparse_depth_loss
+from dipe.teacher import apply_pose_prior, pose_length_loss, pose_teacher_loss, sparse_depth_loss
 
 __all__ = ["StepOutput", "compute_losses"]
 
@@ -70,8 +70,7 @@ def compute_losses(
         disps32 = [d.float() for d in disps]
         T = pose.T_target_to_source.float()
         if config.pose_prior != "none" and batch.teacher_T is not None:
-            T = pose_on_prior(T, batch.teacher_T, batch.teacher_valid,
-                              rotation_only=config.pose_prior == "two_view_rotation")
+            T = apply_pose_prior(T, batch.teacher_T, batch.teacher_valid, config.pose_prior)
         pyramid = image_pyramid(batch.frames.float(), config.num_scales)
         objective = objective_fn(pyramid, batch.offsets, disps32, T, batch.K_norm.float(), config)
         loss, teacher = objective.loss, None
