@@ -128,7 +128,7 @@ def pose_on_prior(
 
 
 def apply_pose_prior(T_net: Tensor, T_prior: Tensor, valid: Tensor, prior: str) -> Tensor:
-    """:func:`pose_on_prior` for an ``objective.pose_prior`` name (one of :data:`POSE_PRIORS` but ``none``):
+    """:func:`pose_on_prior` for an ``objective.pose_prior`` name (one of ``POSE_PRIORS`` but ``none``):
     the one place that maps a name to what it keeps of the two views."""
     if prior not in POSE_PRIORS or prior == "none":
         raise ValueError(f"prior must be one of {POSE_PRIORS[1:]}, got {prior!r}")
