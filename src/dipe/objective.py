@@ -106,9 +106,9 @@ class ObjectiveConfig:
             and evaluating such a model needs the same geometry (``dipe fit`` and ``dipe evaluate pose``
             supply it). ``"two_view_rotation"``: the rotation only, the network keeps its whole translation
             (for footage whose two-view directions are poor, docs/results.md). ``"two_view_heading"``: the
-            rotation, and the translation along the optical axis turned by half of it (a forward camera on a
-            car, :func:`dipe.teacher.heading_direction`); the network gives the length. ``"none"`` (default,
-            the paper): the network's pose as it is.
+            rotation, and the translation along the optical axis turned by half of it (a camera mounted
+            along a car's direction of travel, :func:`dipe.teacher.heading_direction`); the network gives
+            the length. ``"none"`` (default, the paper): the network's pose as it is.
         sparse_depth_weight: not DiPE: the weight of the sparse depth term
             (:func:`dipe.teacher.sparse_depth_loss`: the full-resolution depth's scale-free log error at the
             target's triangulated two-view tracks) added by the training step; frame-folder and video data

@@ -1,6 +1,6 @@
 """Classical geometry as a teacher for the pose network ("Supervising the new with the old", Klodt &
 Vedaldi, ECCV 2018): not part of DiPE, off unless ``objective.pose_teacher_weight`` is above 0 or
-``objective.pose_prior`` is ``two_view``.
+``objective.pose_prior`` is not ``none``.
 
 Two views fix the camera's rotation and the *direction* of its translation, never its length. The teacher
 term therefore pulls the predicted rotation and translation direction towards the two-view ones
@@ -15,8 +15,9 @@ length, the one thing two views cannot know and the photometric loss can. ``two_
 rotation alone from the two views and the direction from the vehicle's motion instead (:func:`heading_direction`):
 a camera that looks along its direction of travel, on a path of constant curvature over one step, moves along
 its optical axis turned by half the step's rotation (the chord of an arc; Scaramuzza et al., "Real-time
-monocular visual odometry for on-road vehicles with 1-point RANSAC", ICRA 2009). That holds for a car's
-forward camera, not for a hand-held one.
+monocular visual odometry for on-road vehicles with 1-point RANSAC", ICRA 2009). That holds for a camera
+mounted along a car's direction of travel (the synthetic benchmark's), not for one mounted a degree or two
+off it (KITTI's, docs/results.md) nor for a hand-held one.
 
 The sparse depth term (:func:`sparse_depth_loss`, ``objective.sparse_depth_weight``) is the same idea for
 depth: the two views' inlier tracks, triangulated (:class:`dipe.two_view.SparseDepth`), give the depth of a
