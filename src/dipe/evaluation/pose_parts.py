@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dipe.evaluation.metrics import _rotation_angle
-from dipe.evaluation.snippets import snippet_ates, snippet_windows
+from dipe.evaluation.snippets import chain_steps, snippet_ates, snippet_windows
 
 __all__ = ["PoseErrorParts", "StepParts", "mix_steps", "pose_error_parts", "step_parts"]
 
@@ -53,10 +53,7 @@ def mix_steps(rotation: np.ndarray, direction: np.ndarray, length: np.ndarray) -
     steps = np.tile(np.eye(4), (len(length), 1, 1))
     steps[:, :3, :3] = rotation
     steps[:, :3, 3] = direction * np.asarray(length, dtype=np.float64)[:, None]
-    poses = [np.eye(4)]
-    for step in steps:
-        poses.append(poses[-1] @ step)
-    return np.stack(poses)
+    return chain_steps(steps)
 
 
 @dataclass(frozen=True)

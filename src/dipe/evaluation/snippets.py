@@ -10,7 +10,7 @@ import numpy as np
 
 from dipe.evaluation.metrics import ate_snippet
 
-__all__ = ["chain_relative_poses", "snippet_ates", "snippet_windows"]
+__all__ = ["chain_relative_poses", "chain_steps", "snippet_ates", "snippet_windows"]
 
 
 def chain_relative_poses(T_next: np.ndarray) -> np.ndarray:
@@ -18,9 +18,15 @@ def chain_relative_poses(T_next: np.ndarray) -> np.ndarray:
 
     ``T_{i->i+1}`` maps points of camera i into camera i+1, so ``C_{i+1} = C_i T_{i->i+1}^-1``.
     """
+    return chain_steps(np.linalg.inv(np.asarray(T_next)))
+
+
+def chain_steps(steps: np.ndarray) -> np.ndarray:
+    """Steps ``[N-1, 4, 4]`` (camera i+1 in camera i's coordinates) -> camera-to-first-camera poses
+    ``[N, 4, 4]``: ``C_0 = I``, ``C_{i+1} = C_i S_i``."""
     poses = [np.eye(4)]
-    for T in T_next:
-        poses.append(poses[-1] @ np.linalg.inv(T))
+    for step in steps:
+        poses.append(poses[-1] @ step)
     return np.stack(poses)
 
 
