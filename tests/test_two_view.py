@@ -84,6 +84,22 @@ def test_a_known_motion_is_recovered_with_a_unit_translation():
     assert pair.inlier_share > 0.5 and pair.parallax_px > 1.0
 
 
+@pytest.mark.parametrize("estimator", ["magsac", "ransac"])
+def test_both_estimators_recover_a_known_motion_and_a_strided_K_reads_as_the_same_K(estimator):
+    points, values = _scene(3)
+    R, c = _rot_y(-1.5), np.array([-0.05, 0.0, 0.4])
+    a, b = _render(points, values, np.eye(3), np.zeros(3)), _render(points, values, R, -R @ c)
+    config = TwoViewConfig(estimator=estimator)
+    pair = pair_geometry(a, b, K, config)
+    assert pair.ok, pair.reason
+    assert pair.rotation_deg == pytest.approx(1.5, abs=0.3)
+    assert float(pair.T[:3, 3] @ (-R @ c) / np.linalg.norm(c)) > 0.98
+    # K as the left 3x3 of a 3x4 projection (a strided view): MAGSAC++ once found no matrix at all on it.
+    P = np.concatenate([K, np.zeros((3, 1))], axis=1)
+    strided = pair_geometry(a, b, P[:, :3], config)
+    assert strided.ok and np.allclose(strided.T, pair.T, atol=1e-6)
+
+
 def test_identical_frames_are_marked_no_parallax_not_zero_motion():
     a = _texture(1)
     pair = pair_geometry(a, a.copy(), K)
@@ -114,6 +130,8 @@ def test_bad_arguments_are_named():
         pair_geometry(_texture(), _texture(h=H // 2), K)
     with pytest.raises(ValueError, match="max_corners"):
         TwoViewConfig(max_corners=0)
+    with pytest.raises(ValueError, match="estimator.*'lmeds'"):
+        TwoViewConfig(estimator="lmeds")
 
 
 def test_opencv_missing_is_one_line_saying_what_is_skipped(monkeypatch, capsys):

@@ -2,8 +2,8 @@
 
 Between neighbouring frames ``i`` and ``i+1`` (greyscale, any size, pixel intrinsics ``K``):
 KLT tracks (Shi-Tomasi corners followed by pyramidal Lucas-Kanade, kept only when the backward track
-returns within ``fb_px``), the five-point essential matrix inside RANSAC (``ransac_px``) and the
-cheirality test of ``cv2.recoverPose``. The result is ``T_{i->i+1}`` in the project's convention
+returns within ``fb_px``), the five-point essential matrix inside a robust estimator (MAGSAC++ by default,
+``estimator``; threshold ``ransac_px``) and the cheirality test of ``cv2.recoverPose``. The result is ``T_{i->i+1}`` in the project's convention
 (points of camera i into camera i+1) with a translation of unit length: two views fix the direction of
 travel, never its length, so the snippet ATE's one scale per snippet is what gives the reference a
 length (:func:`dipe.evaluation.pose.reference_snippet_ates`).
@@ -46,6 +46,7 @@ __all__ = [
 ]
 
 INSTALL_HINT = "pip install opencv-python-headless"
+ESTIMATORS = ("magsac", "ransac")
 
 
 class TwoViewUnavailable(RuntimeError):
@@ -74,8 +75,11 @@ class TwoViewConfig:
         window: Lucas-Kanade window side, pixels.
         max_level: pyramid levels of the tracker above the image itself (OpenCV's ``maxLevel``; 0 = none).
         fb_px: forward-backward tolerance: a track whose backward track misses its start by more is dropped.
-        ransac_px: RANSAC threshold of the essential matrix, pixels.
-        confidence: RANSAC confidence.
+        estimator: the essential matrix's robust estimator, ``"magsac"`` (OpenCV's MAGSAC++, the default) or
+            ``"ransac"`` (plain RANSAC). On the varied drive's 830 decided pairs (320x96) MAGSAC++ halves the
+            median rotation error and the pairs more than 1 degree off (docs/results.md).
+        ransac_px: inlier threshold of the essential matrix, pixels.
+        confidence: the estimator's confidence.
         min_tracks: fewer tracks than this and the pair is marked ``too few tracks``.
         min_inliers: fewer cheirality-consistent inliers than this and the pair is marked ``too few inliers``.
         min_parallax_px: median displacement of the inliers once the recovered rotation is undone; below
@@ -100,8 +104,11 @@ class TwoViewConfig:
     min_parallax_px: float = 0.5
     rotation_only_deg: float = 0.5
     min_point_parallax_px: float = 1.5
+    estimator: str = "magsac"
 
     def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"TwoViewConfig.estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
         if not isinstance(self.max_level, int) or self.max_level < 0:
             raise ValueError(f"TwoViewConfig.max_level must be an integer >= 0, got {self.max_level!r}")
         for name in ("max_corners", "window", "min_tracks", "min_inliers"):
@@ -207,7 +214,9 @@ def scale_K_pixels(K: np.ndarray, factor: float) -> np.ndarray:
 
 
 def _check_K(K: np.ndarray) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
+    # Contiguous: OpenCV's USAC estimators read a strided view (a slice of a 3x4 projection) wrongly and find
+    # no essential matrix at all.
+    K = np.ascontiguousarray(K, dtype=np.float64)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(f"two-view geometry needs pixel intrinsics K [3, 3] with fx, fy > 0, got {K.tolist()}")
     return K
@@ -269,7 +278,8 @@ def pair_geometry(
         return _failed(f"no parallax (median flow {flow:.2f} px)", n, rotation=0.0, parallax=flow, flow=flow)
     try:
         E, mask = cv2.findEssentialMat(
-            p0.astype(np.float64), p1.astype(np.float64), K, method=cv2.RANSAC,
+            p0.astype(np.float64), p1.astype(np.float64), K,
+            method=cv2.USAC_MAGSAC if cfg.estimator == "magsac" else cv2.RANSAC,
             prob=cfg.confidence, threshold=cfg.ransac_px,
         )
     except cv2.error:
