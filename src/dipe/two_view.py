@@ -3,10 +3,10 @@
 Between neighbouring frames ``i`` and ``i+1`` (greyscale, any size, pixel intrinsics ``K``):
 KLT tracks (Shi-Tomasi corners followed by pyramidal Lucas-Kanade, kept only when the backward track
 returns within ``fb_px``), the five-point essential matrix inside a robust estimator (MAGSAC++ by default,
-``estimator``; threshold ``ransac_px``) and the cheirality test of ``cv2.recoverPose``. The result is ``T_{i->i+1}`` in the project's convention
-(points of camera i into camera i+1) with a translation of unit length: two views fix the direction of
-travel, never its length, so the snippet ATE's one scale per snippet is what gives the reference a
-length (:func:`dipe.evaluation.pose.reference_snippet_ates`).
+``estimator``; threshold ``ransac_px``) and the cheirality test of ``cv2.recoverPose``. The result is
+``T_{i->i+1}`` in the project's convention (points of camera i into camera i+1) with a translation of unit
+length: two views fix the direction of travel, never its length, so the snippet ATE's one scale per snippet
+is what gives the reference a length (:func:`dipe.evaluation.pose.reference_snippet_ates`).
 
 A pair where geometry cannot decide is *marked*, never guessed: too few tracks, too little parallax
 after the rotation is taken out (a camera that stands still, or one that only rotates), or too few
