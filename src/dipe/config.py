@@ -104,6 +104,10 @@ class ModelConfig:
     # The pose decoder's factor on the translation (0.01, the paper's, as on the rotation; any other value is
     # not the paper): how large the first steps are against the depth range (docs/results.md).
     pose_translation_scale: float = 0.01
+    # A step's length where a pose prior holds, at inference (evaluation, prediction): "network" (the pose
+    # network's) or "depth" (the depth network's at the pair's triangulated tracks, dipe.teacher.
+    # step_length_from_depth). Training always uses the network's; so a trained model may be scored either way.
+    pose_length: str = "network"
     # A dipe checkpoint whose network weights start the run, with a fresh optimiser, schedule and step
     # counter (fine-tuning, warm-started ablations); empty: ImageNet or scratch per ``pretrained``.
     init_from: str = ""
@@ -600,6 +604,8 @@ def validate_config(config: RunConfig) -> None:
 
     from dipe.models.pose import POSE_MODES  # one definition, beside the network that reads it
 
+    if m.pose_length not in ("network", "depth"):
+        raise ValueError(f"config key 'model.pose_length': {m.pose_length!r} is not one of ('network', 'depth')")
     if m.pose_mode not in POSE_MODES:
         raise ValueError(f"config key 'model.pose_mode': {m.pose_mode!r} is not one of {POSE_MODES}")
     if isinstance(m.pose_downsample, bool) or not isinstance(m.pose_downsample, int) or m.pose_downsample < 1:

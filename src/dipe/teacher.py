@@ -35,7 +35,7 @@ from torch import Tensor
 
 __all__ = [
     "POSE_PRIORS", "apply_pose_prior", "heading_direction", "pose_length_loss", "pose_on_prior", "pose_teacher_loss",
-    "sparse_depth_loss",
+    "sparse_depth_loss", "step_length_from_depth", "with_step_lengths",
 ]
 
 POSE_PRIORS = ("none", "two_view", "two_view_rotation", "two_view_heading")
@@ -154,6 +154,39 @@ def _log_ratios(depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, eps: float)
     r = torch.log(at.clamp_min(eps)) - torch.log(z.to(depth.dtype).clamp_min(eps))
     centre = torch.nanmedian(r.detach().masked_fill(~keep, float("nan")), dim=1).values  # [B]
     return r, keep, centre
+
+
+def step_length_from_depth(
+    depth: Tensor, uv: Tensor, z: Tensor, valid: Tensor, min_points: int = 8, eps: float = 1e-6
+) -> Tensor:
+    """Each pair's step length in the depth's units: ``exp(median_i (log D(uv_i) - log z_i))`` ``[B]`` over
+    its tracks triangulated with a unit baseline (the target :func:`pose_length_loss` teaches); NaN where
+    fewer than ``min_points`` points hold.
+
+    Two views fix a step's rotation and direction but not its length; the depth network, one scale over a
+    clip, fixes the length of every step, and so how the speed changes (DF-VO's split: Zhan et al., "Visual
+    Odometry Revisited: What Should Be Learnt?", ICRA 2020). ``model.pose_length: depth`` scores poses so.
+
+    Args:
+        depth, uv, z, valid: as :func:`sparse_depth_loss` (``depth`` ``[B, 1, H, W]`` at any size).
+    """
+    _, keep, centre = _log_ratios(depth, uv, z, valid, eps)
+    ok = keep.sum(dim=1) >= min_points
+    return torch.where(ok, centre.exp(), torch.full_like(centre, float("nan")))
+
+
+def with_step_lengths(T: Tensor, length: Tensor) -> Tensor:
+    """``T`` ``[B, 4, 4]`` with each translation scaled to ``length`` ``[B]`` (its direction and sign kept);
+    where ``length`` is NaN, or the translation is zero, ``T`` as it is."""
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or tuple(length.shape) != (T.shape[0],):
+        raise ValueError(f"need T [B, 4, 4] and length [B], got {tuple(T.shape)} and {tuple(length.shape)}")
+    t = T[:, :3, 3]
+    norm = t.norm(dim=-1)
+    use = torch.isfinite(length) & (norm > 0)
+    factor = torch.where(use, length.to(T.dtype) / norm.clamp_min(1e-12), torch.ones_like(norm))
+    out = T.clone()
+    out[:, :3, 3] = t * factor[:, None]
+    return out
 
 
 def pose_length_loss(

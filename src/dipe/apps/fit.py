@@ -131,9 +131,9 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     from dipe.data.calib import read_poses
     from dipe.data.folder import image_size
     from dipe.data.frames import TargetFrames
-    from dipe.evaluation.pose import evaluate_pose
+    from dipe.evaluation.pose import depth_of_frames, evaluate_pose
     from dipe.evaluation.two_view_reference import K_pixels_from_norm, two_view_pairs
-    from dipe.inference import PoseEstimator, needs_two_view
+    from dipe.inference import DepthEstimator, PoseEstimator, needs_two_view
 
     seq, decoded = ds.sequences[0], ds.videos[0]
     poses = read_poses(options.poses)
@@ -143,10 +143,14 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     printer("fit: two-view geometry of the clip (the classical reference)")
     pairs = two_view_pairs(seq.frames, K_pixels_from_norm(seq.K_norm, *image_size(seq.frames[0])), printer=printer)
     est = PoseEstimator.from_checkpoint(checkpoint)
+    frames = TargetFrames(ds)
+    depth_fn = None
+    if needs_two_view(est) and est.config.model.pose_length == "depth":
+        depth_fn = depth_of_frames(DepthEstimator.from_checkpoint(checkpoint), frames)
     report = evaluate_pose(
-        est.predict, TargetFrames(ds), gt, mode=est.pose_mode,
+        est.predict, frames, gt, mode=est.pose_mode,
         num_frames=est.num_frames if est.pose_mode == "all" else 2, out_dir=out, two_view=pairs,
-        pose_prior=pairs if needs_two_view(est) else None, prior=est.pose_prior,
+        pose_prior=pairs if needs_two_view(est) else None, prior=est.pose_prior, depth_fn=depth_fn,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)

@@ -377,6 +377,14 @@ def _pose(args: argparse.Namespace) -> int:
             f"{args.checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
             "two_view) and needs it to give poses; drop --no-two-view (and install opencv-python-headless)"
         )
+    depth_fn = None
+    if on_prior and estimator.config.model.pose_length == "depth":
+        from dipe.evaluation.pose import depth_of_frames
+        from dipe.inference import DepthEstimator
+
+        depth_est = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
+        depth_fn = depth_of_frames(depth_est, frames)
+
     report = evaluate_pose(
         estimator.predict,
         frames,
@@ -389,6 +397,7 @@ def _pose(args: argparse.Namespace) -> int:
         two_view=two_view,
         pose_prior=two_view if on_prior else None,
         prior=estimator.pose_prior if on_prior else "two_view",
+        depth_fn=depth_fn,
     )
     print(report.markdown())
     print(

@@ -16,7 +16,9 @@ __all__ = ["INFERENCE_OVERRIDES_HELP", "accept_overrides", "overrides_of", "spli
 
 # What the commands that load a trained model (predict, evaluate, export) accept: the keys of
 # dipe.inference.INFERENCE_OVERRIDES, spelt out here so that building the parser imports no torch.
-INFERENCE_OVERRIDES_HELP = "--data.height H --data.width W --objective.min_depth D --objective.max_depth D"
+INFERENCE_OVERRIDES_HELP = (
+    "--data.height H --data.width W --objective.min_depth D --objective.max_depth D --model.pose_length depth"
+)
 
 
 def accept_overrides(parser: argparse.ArgumentParser, deprecated_set: bool = False) -> None:

@@ -33,6 +33,7 @@ __all__ = [
     "PoseReport",
     "check_pose_mode",
     "chain_relative_poses",
+    "depth_of_frames",
     "evaluate_pose",
     "plot_trajectory",
     "poses_on_two_view",
@@ -42,6 +43,7 @@ __all__ = [
 ]
 
 PosePredictFn = Callable[[Tensor, tuple[int, ...]], Tensor]
+DepthFn = Callable[[int], "Tensor | np.ndarray"]  # frame index -> its depth [H, W]
 
 
 def check_pose_mode(pose_mode: str, num_frames: int, requested: str | None = None) -> None:
@@ -94,14 +96,45 @@ def reference_snippet_ates(gt_poses: np.ndarray, snippet_length: int = 5) -> dic
     return out
 
 
-def poses_on_two_view(T: np.ndarray, pairs: Sequence, prior: str = "two_view") -> np.ndarray:
+def poses_on_two_view(
+    T: np.ndarray, pairs: Sequence, prior: str = "two_view", depth_fn: DepthFn | None = None
+) -> np.ndarray:
     """``T_{i->i+1}`` of the network put on each pair's two-view pose (undecided pairs: the network's);
-    ``prior`` is the network's ``objective.pose_prior``."""
-    from dipe.teacher import apply_pose_prior
+    ``prior`` is the network's ``objective.pose_prior``. With ``depth_fn`` (``i -> depth of frame i``,
+    ``[H, W]`` at any size) each decided pair's length is the depth's at its triangulated tracks
+    (``model.pose_length: depth``, :func:`dipe.teacher.step_length_from_depth`); a pair with too few points
+    keeps the network's."""
+    from dipe.teacher import apply_pose_prior, step_length_from_depth, with_step_lengths
 
     T_prior = torch.from_numpy(np.stack([np.asarray(p.T, dtype=np.float64) for p in pairs]))
     valid = torch.tensor([bool(p.ok) for p in pairs])
-    return apply_pose_prior(torch.from_numpy(T), T_prior, valid, prior).numpy()
+    out = apply_pose_prior(torch.from_numpy(T), T_prior, valid, prior)
+    if depth_fn is not None:
+        from dipe.data.teacher import sparse_points
+
+        lengths = torch.full((len(pairs),), float("nan"), dtype=torch.float64)
+        for i, pair in enumerate(pairs):
+            if not pair.ok or pair.points is None or not len(pair.points):
+                continue
+            uv, z, ok = (torch.from_numpy(a)[None] for a in sparse_points(pair, len(pair.points)))
+            depth = torch.as_tensor(depth_fn(i), dtype=torch.float64)
+            if depth.ndim != 2:
+                raise ValueError(f"depth_fn({i}) must give one depth map [H, W], got {tuple(depth.shape)}")
+            lengths[i] = step_length_from_depth(depth[None, None], uv, z, ok)[0]
+        out = with_step_lengths(out, lengths)
+    return out.numpy()
+
+
+def depth_of_frames(depth_model, frames: Sequence[Tensor]) -> DepthFn:
+    """``i -> depth [H, W]`` of ``frames[i]`` (``[3, H, W]``) from a depth model's ``predict_batch`` (a
+    :class:`dipe.inference.DepthEstimator`), on the CPU: the ``depth_fn`` of ``model.pose_length: depth``."""
+    device = getattr(depth_model, "device", torch.device("cpu"))
+
+    def depth(i: int) -> Tensor:
+        with torch.no_grad():
+            return depth_model.predict_batch(frames[i][None].to(device))[0, 0].cpu()
+
+    return depth
 
 
 class _FrameCache:
@@ -235,6 +268,7 @@ def evaluate_pose(
     two_view: Sequence | None = None,
     pose_prior: Sequence | None = None,
     prior: str = "two_view",
+    depth_fn: DepthFn | None = None,
 ) -> PoseReport:
     """Evaluate a pose network on one sequence, beside zero motion, constant velocity and (when
     ``two_view`` is given) classical two-view geometry.
@@ -247,7 +281,9 @@ def evaluate_pose(
             :func:`dipe.evaluation.two_view_reference.two_view_pairs`; ``None`` leaves the reference out.
         pose_prior: the same pairs for a network trained with ``objective.pose_prior: two_view`` ("pairs"
             mode): its poses are put on them (:func:`dipe.teacher.pose_on_prior`) before anything is scored.
-        prior: that network's ``objective.pose_prior`` (``two_view`` or ``two_view_rotation``).
+        prior: that network's ``objective.pose_prior`` (``two_view``, ``two_view_rotation``, ``two_view_heading``).
+        depth_fn: with ``pose_prior``, each step's length from the depth of its first frame
+            (``model.pose_length: depth``; see :func:`poses_on_two_view`).
     """
     check_pose_mode(mode, num_frames)
     gt_poses = np.asarray(gt_poses, dtype=np.float64)
@@ -265,7 +301,7 @@ def evaluate_pose(
     if mode == "pairs":
         T = _run(predict_fn, [[i, i + 1] for i in range(N - 1)], (0, 1), cache, batch_size)[:, 0]
         if pose_prior is not None:
-            T = poses_on_two_view(T, pose_prior, prior)
+            T = poses_on_two_view(T, pose_prior, prior, depth_fn)
         traj = chain_relative_poses(T)
         pred_snips = snippet_windows(traj, snippet_length)
     else:

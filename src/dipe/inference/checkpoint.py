@@ -21,8 +21,9 @@ from dipe.models.checkpoint import TrainingCheckpoint, load_networks, read_train
 
 __all__ = ["INFERENCE_OVERRIDES", "check_inference_overrides", "load_checkpoint", "read_checkpoint", "resolve_device"]
 
-#: The config keys a trained model may be given at inference: its input size and its depth range.
-INFERENCE_OVERRIDES = ("data.height", "data.width", "objective.min_depth", "objective.max_depth")
+#: The config keys a trained model may be given at inference: its input size, its depth range and how a step's
+#: length is made where a pose prior holds.
+INFERENCE_OVERRIDES = ("data.height", "data.width", "objective.min_depth", "objective.max_depth", "model.pose_length")
 
 
 def resolve_device(device: str | torch.device = "auto") -> torch.device:

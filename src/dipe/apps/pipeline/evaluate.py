@@ -102,20 +102,22 @@ def evaluate_run(
     grid_rows: int = 4,
     progress: bool = True,
     printer: Printer = print,
+    overrides: dict[str, Any] | None = None,
 ) -> RunEvaluation:
     """Depth (overall, per motion class, with the row-prior reference) and pose (per test sequence)
-    of ``checkpoint`` on the benchmark's test split; writes the runners' reports under ``eval_dir``."""
+    of ``checkpoint`` on the benchmark's test split; writes the runners' reports under ``eval_dir``.
+    ``overrides``: :data:`dipe.inference.checkpoint.INFERENCE_OVERRIDES` keys, e.g. ``model.pose_length``."""
     from dipe.apps.pipeline.grid import grid_rows as make_grid
     from dipe.data.frames import TargetFrames
     from dipe.data.synth import SynthDataset
     from dipe.evaluation.depth import DepthOptions, evaluate_depth
-    from dipe.evaluation.pose import evaluate_pose
+    from dipe.evaluation.pose import depth_of_frames, evaluate_pose
     from dipe.evaluation.row_prior import score_row_prior, synth_row_prior
     from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint, needs_two_view
     from dipe.training.data import fixed_subset
 
     t0 = time.perf_counter()
-    config, depth_net, pose_net = load_checkpoint(checkpoint)
+    config, depth_net, pose_net = load_checkpoint(checkpoint, overrides)
     dev = torch.device(device)
     depth_est = DepthEstimator(depth_net, config, dev)
     pose_est = PoseEstimator(pose_net, config, dev)
@@ -169,6 +171,7 @@ def evaluate_run(
             two_view=two_view,
             pose_prior=two_view if on_prior else None,
             prior=pose_est.pose_prior if on_prior else "two_view",
+            depth_fn=depth_of_frames(depth_est, frames) if on_prior and config.model.pose_length == "depth" else None,
         )
         pose.append({"sequence": seq.name, **report.to_dict()})
     grid = make_grid(config, depth_net.to(dev), pose_net.to(dev), Path(data_root), dev, grid_rows)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from dipe.apps.predict.camera import check_K_norm
@@ -31,6 +32,11 @@ from dipe.inference import DepthModel, infer_disparities, relative_poses
 from dipe.visual import colorize_disparity
 
 __all__ = ["predict_inputs"]
+
+
+def _lengths_from_depth(pose_model: Any) -> bool:
+    config = getattr(pose_model, "config", None)
+    return config is not None and getattr(config.model, "pose_length", "network") == "depth"
 
 
 @dataclass
@@ -134,6 +140,9 @@ class _Runner:
         )
         pending: list[_Pending] = []
         index = 0
+        # model.pose_length: depth (a pose network on a prior): each step's length from the depth of its
+        # first frame, kept at the pose network's size.
+        pose_depths: list[Tensor] | None = [] if _lengths_from_depth(pose_model) else None
 
         def flush() -> None:
             for f, disp in zip(pending, self.depths(pending), strict=True):
@@ -149,6 +158,10 @@ class _Runner:
                     x = torch.from_numpy(f.rgb).permute(2, 0, 1)[None].float() / 255.0
                     pose_frames.append((resize_image(x, *pose_size)[0] * 255).round().to(torch.uint8))
                     greys.append(reduce_frame(f.rgb)[0])
+                    if pose_depths is not None:
+                        small = F.interpolate(disp.float()[None, None], size=pose_size, mode="bilinear",
+                                              align_corners=False)[0, 0]
+                        pose_depths.append(1.0 / small.clamp_min(1e-6))
                 self.bar.update(1)
             pending.clear()
 
@@ -200,7 +213,8 @@ class _Runner:
                 if pairs is None:
                     raise InputError("this pose network corrects two-view geometry (objective.pose_prior) "
                                      "and needs OpenCV: pip install opencv-python-headless")
-                T_next = poses_on_two_view(T_next, pairs, pose_model.pose_prior)
+                depth_fn = pose_depths.__getitem__ if pose_depths is not None else None
+                T_next = poses_on_two_view(T_next, pairs, pose_model.pose_prior, depth_fn)
             poses = chain_relative_poses(T_next)
             poses[:, :3, 3] *= scale
             reference = self.two_view_path(pairs, poses)
