@@ -287,8 +287,8 @@ def _depth(args: argparse.Namespace) -> int:
 def _pose(args: argparse.Namespace) -> int:
     from dipe.data.frames import TargetFrames
     from dipe.data.video import is_video
-    from dipe.evaluation.pose import check_pose_mode, evaluate_pose
-    from dipe.inference import PoseEstimator, check_inference_overrides
+    from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
+    from dipe.inference import DepthEstimator, PoseEstimator, check_inference_overrides
 
     overrides = check_inference_overrides(overrides_of(args))
     if args.dataset is None:
@@ -377,14 +377,6 @@ def _pose(args: argparse.Namespace) -> int:
             f"{args.checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
             "two_view) and needs it to give poses; drop --no-two-view (and install opencv-python-headless)"
         )
-    depth_fn = None
-    if on_prior and estimator.config.model.pose_length == "depth":
-        from dipe.evaluation.pose import depth_of_frames
-        from dipe.inference import DepthEstimator
-
-        depth_est = DepthEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
-        depth_fn = depth_of_frames(depth_est, frames)
-
     report = evaluate_pose(
         estimator.predict,
         frames,
@@ -397,7 +389,8 @@ def _pose(args: argparse.Namespace) -> int:
         two_view=two_view,
         pose_prior=two_view if on_prior else None,
         prior=estimator.pose_prior if on_prior else "two_view",
-        depth_fn=depth_fn,
+        depth_fn=depth_of_frames(DepthEstimator.from_checkpoint(args.checkpoint, args.device, overrides), frames)
+        if on_prior and estimator.config.model.pose_length == "depth" else None,  # each step's length from depth
     )
     print(report.markdown())
     print(
