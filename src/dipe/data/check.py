@@ -175,7 +175,7 @@ class DataCheck:
         geo = [s for s in self.sequences if s.geometry is not None]
         if geo:
             lines += [
-                "Two-view geometry of neighbouring frames (KLT tracks, five-point RANSAC; "
+                "Two-view geometry of neighbouring frames (KLT tracks, five-point MAGSAC++; "
                 "docs/method.md#pose-evaluation):",
                 "",
                 "| sequence | pairs | decided | camera still | rotation only | undecided | inlier share | "

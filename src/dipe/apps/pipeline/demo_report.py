@@ -160,7 +160,7 @@ def pose_table(evaluation: Any) -> Any:
     caption = (
         "Snippet ATE (m, 5 frames, one scale fitted per snippet), mean ± sd over the sequence's snippets. "
         "The references see no more than the network: zero motion and constant velocity look at no image, "
-        "two-view geometry (OpenCV: KLT tracks, five-point RANSAC) at the same frames."
+        "two-view geometry (OpenCV: KLT tracks, five-point MAGSAC++) at the same frames."
     )
     if notes:
         caption += " " + "; ".join(notes) + " (undecided pairs skipped)."
