@@ -69,6 +69,7 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
     assert summary["sparse_depth"] == 0.5  # the default
     config = (out / "train" / "config.yaml").read_text()
     assert "pose_prior: two_view" in config and "sparse_depth_weight: 0.5" in config
+    assert "pose_length: depth" in config  # the prior's steps take their length from the depth
     rows = {r["frames"].split(" (")[0]: r for r in summary["pose"]}
     assert set(rows) == {"all frames", "training frames", "held-out tail"}
     for r in rows.values():

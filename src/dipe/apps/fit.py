@@ -75,6 +75,9 @@ def fit_config(options: FitOptions):
         "optim.milestones": [10**9],
         "objective.pose_teacher_weight": float(options.teacher),
         "objective.pose_prior": "two_view" if options.prior else "none",
+        # With the prior, each step's length at inference is the depth's at the pair's tracks: on KITTI 07 it
+        # halves the snippet error of the network's own lengths (docs/results.md#does-dipe-learn-ego-motion).
+        "model.pose_length": "depth" if options.prior else "network",
         "objective.sparse_depth_weight": float(options.sparse_depth),
         "out": str(options.out / "train"),
     }
