@@ -136,7 +136,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     from dipe.data.frames import TargetFrames
     from dipe.evaluation.pose import depth_of_frames, evaluate_pose
     from dipe.evaluation.two_view_reference import K_pixels_from_norm, two_view_pairs
-    from dipe.inference import DepthEstimator, PoseEstimator, needs_two_view
+    from dipe.inference import DepthEstimator, PoseEstimator, lengths_from_depth, needs_two_view
 
     seq, decoded = ds.sequences[0], ds.videos[0]
     poses = read_poses(options.poses)
@@ -148,7 +148,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     est = PoseEstimator.from_checkpoint(checkpoint)
     frames = TargetFrames(ds)
     depth_fn = None
-    if needs_two_view(est) and est.config.model.pose_length == "depth":
+    if lengths_from_depth(est):
         depth_fn = depth_of_frames(DepthEstimator.from_checkpoint(checkpoint), frames)
     report = evaluate_pose(
         est.predict, frames, gt, mode=est.pose_mode,

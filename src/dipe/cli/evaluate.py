@@ -288,7 +288,7 @@ def _pose(args: argparse.Namespace) -> int:
     from dipe.data.frames import TargetFrames
     from dipe.data.video import is_video
     from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
-    from dipe.inference import DepthEstimator, PoseEstimator, check_inference_overrides
+    from dipe.inference import DepthEstimator, PoseEstimator, check_inference_overrides, lengths_from_depth
 
     overrides = check_inference_overrides(overrides_of(args))
     if args.dataset is None:
@@ -390,7 +390,7 @@ def _pose(args: argparse.Namespace) -> int:
         pose_prior=two_view if on_prior else None,
         prior=estimator.pose_prior if on_prior else "two_view",
         depth_fn=depth_of_frames(DepthEstimator.from_checkpoint(args.checkpoint, args.device, overrides), frames)
-        if on_prior and estimator.config.model.pose_length == "depth" else None,  # each step's length from depth
+        if lengths_from_depth(estimator) else None,  # each step's length from the depth
     )
     print(report.markdown())
     print(

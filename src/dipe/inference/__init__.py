@@ -13,7 +13,7 @@ from dipe.inference.checkpoint import (
     read_checkpoint,
     resolve_device,
 )
-from dipe.inference.estimators import DepthEstimator, PoseEstimator, needs_two_view
+from dipe.inference.estimators import DepthEstimator, PoseEstimator, lengths_from_depth, needs_two_view
 from dipe.inference.images import DepthModel, DepthPrediction, infer_disparities, predict_images, to_image_batch
 from dipe.inference.sequence import relative_poses, sequence_poses
 
@@ -25,6 +25,7 @@ __all__ = [
     "PoseEstimator",
     "check_inference_overrides",
     "infer_disparities",
+    "lengths_from_depth",
     "load_checkpoint",
     "needs_two_view",
     "predict_images",

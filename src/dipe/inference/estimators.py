@@ -297,3 +297,10 @@ def needs_two_view(pose_model: object) -> bool:
     ``two_view`` or ``two_view_rotation``) that the caller must put on the pairs' geometry; an ONNX or
     stand-in model never is."""
     return getattr(pose_model, "pose_prior", "none") != "none"
+
+
+def lengths_from_depth(pose_model: object) -> bool:
+    """Whether a pose model's steps take their length from the depth at the pairs' tracks
+    (``model.pose_length: depth``, which only applies where a prior holds, :func:`needs_two_view`)."""
+    config = getattr(pose_model, "config", None)
+    return needs_two_view(pose_model) and config is not None and config.model.pose_length == "depth"

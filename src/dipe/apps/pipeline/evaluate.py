@@ -113,7 +113,7 @@ def evaluate_run(
     from dipe.evaluation.depth import DepthOptions, evaluate_depth
     from dipe.evaluation.pose import depth_of_frames, evaluate_pose
     from dipe.evaluation.row_prior import score_row_prior, synth_row_prior
-    from dipe.inference import DepthEstimator, PoseEstimator, load_checkpoint, needs_two_view
+    from dipe.inference import DepthEstimator, PoseEstimator, lengths_from_depth, load_checkpoint, needs_two_view
     from dipe.training.data import fixed_subset
 
     t0 = time.perf_counter()
@@ -171,7 +171,7 @@ def evaluate_run(
             two_view=two_view,
             pose_prior=two_view if on_prior else None,
             prior=pose_est.pose_prior if on_prior else "two_view",
-            depth_fn=depth_of_frames(depth_est, frames) if on_prior and config.model.pose_length == "depth" else None,
+            depth_fn=depth_of_frames(depth_est, frames) if lengths_from_depth(pose_est) else None,
         )
         pose.append({"sequence": seq.name, **report.to_dict()})
     grid = make_grid(config, depth_net.to(dev), pose_net.to(dev), Path(data_root), dev, grid_rows)

@@ -28,15 +28,10 @@ from dipe.apps.predict.pointcloud import depth_to_points, read_ply, write_ply
 from dipe.apps.predict.report import FailedInput, FrameResult, PredictReport, VideoResult
 from dipe.data.check_geometry import reduce_frame
 from dipe.data.folder import resize_image
-from dipe.inference import DepthModel, infer_disparities, relative_poses
+from dipe.inference import DepthModel, infer_disparities, lengths_from_depth, relative_poses
 from dipe.visual import colorize_disparity
 
 __all__ = ["predict_inputs"]
-
-
-def _lengths_from_depth(pose_model: Any) -> bool:
-    config = getattr(pose_model, "config", None)
-    return config is not None and getattr(config.model, "pose_length", "network") == "depth"
 
 
 @dataclass
@@ -142,7 +137,7 @@ class _Runner:
         index = 0
         # model.pose_length: depth (a pose network on a prior): each step's length from the depth of its
         # first frame, kept at the pose network's size.
-        pose_depths: list[Tensor] | None = [] if _lengths_from_depth(pose_model) else None
+        pose_depths: list[Tensor] | None = [] if lengths_from_depth(pose_model) else None
 
         def flush() -> None:
             for f, disp in zip(pending, self.depths(pending), strict=True):
