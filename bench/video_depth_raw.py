@@ -6,8 +6,11 @@ beside the row prior (mean ground-truth depth per image row): the depth half of 
         [--data ../shared/data/kitti_raw_sample] [--out runs/kitti07/depth_raw]
 
 The sample has Velodyne scans for frames 0, 3, ..., 39. The row prior is built from the scans of frames
-0-18 and both predictors are scored on frames 21-39 (Garg crop, 1e-3-80 m, per-image median scaling,
-the published pixel convention), so the prior never sees the images it is scored on. With
+0-18 and the predictors are scored on frames 21-39 (Garg crop, 1e-3-80 m, per-image median scaling,
+the published pixel convention), so the prior never sees the images it is scored on. A third reference is
+one depth for every pixel: under median scaling it is the floor a model must beat to show that it tells
+near from far. On this sample (trucks alongside) it beats the row prior. Its figures go to
+``OUT/constant.json``. With
 ``--video OUT.mp4`` the script also writes the sample's 40 frames as an mp4 with its calib.txt beside it,
 for ``dipe check``.
 """
@@ -15,6 +18,7 @@ for ``dipe check``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from fractions import Fraction
@@ -67,9 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.checkpoint is None:
         return 0
 
+    import torch
+
     from dipe.data.kitti import KittiRawDataset
     from dipe.data.splits import SplitEntry, write_split
-    from dipe.evaluation.depth import DepthOptions, evaluate_depth
+    from dipe.evaluation.depth import DEPTH_METRICS, DepthOptions, evaluate_depth
     from dipe.evaluation.row_prior import row_depth_prior
     from dipe.inference import DepthEstimator
 
@@ -92,8 +98,12 @@ def main(argv: list[str] | None = None) -> int:
         report = evaluate_depth(
             estimator.predict_batch, dataset(EVAL_FRAMES, "eval"), options, reference_prior=prior, out_dir=args.out
         )
-    print(report.markdown())
-    print(f"wrote {args.out}/metrics.json, metrics.md, per_image.csv")
+        constant = evaluate_depth(lambda images: torch.ones_like(images[:, :1]), dataset(EVAL_FRAMES, "eval"), options)
+    print(report.markdown().rstrip("\n"))
+    print("| reference: one depth for every pixel | " + " | ".join(f"{constant.metrics[k]:.3f}" for k in DEPTH_METRICS)
+          + " |")
+    (args.out / "constant.json").write_text(json.dumps(constant.metrics, indent=1) + "\n")
+    print(f"wrote {args.out}/metrics.json, metrics.md, per_image.csv, constant.json")
     return 0
 
 
