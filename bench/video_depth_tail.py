@@ -13,8 +13,9 @@ not removed. The lowest points lie 1.5-1.6 m below the camera, the road for a ca
 
 Scored frames: 144-154 (tracked to 149-159), in the tail that ``dipe fit`` holds out; frames 0-142 train
 it. Each predictor's depth is median-scaled per image at the points. AbsRel, RMSE log and delta < 1.25
-are taken over the points of all scored frames. References: one depth for every pixel, and the row prior
-(mean triangulated depth per image row, from the same kind of points on training frames 0-137).
+are taken over the points of all scored frames. References: one depth for every pixel, the row prior
+(mean triangulated depth per image row, from the same kind of points on training frames 0-137) and, with
+``--untrained``, the network before training.
 """
 
 from __future__ import annotations
@@ -100,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", type=Path, action="append", required=True, help="repeatable")
     p.add_argument("--data", type=Path, default=SAMPLE)
     p.add_argument("--out", type=Path, help="write depth_tail.json here")
+    p.add_argument("--untrained", action="store_true",
+                   help="also score the first checkpoint's network with its parameters reset (seed 0)")
     args = p.parse_args(argv)
 
     import torch
@@ -139,15 +142,22 @@ def main(argv: list[str] | None = None) -> int:
 
     predictors = {"one depth for every pixel": lambda t, xy: np.ones(len(xy)),
                   "row prior (training frames' points)": lambda t, xy: row_prior[np.round(xy[:, 1]).astype(int)]}
-    for ck in args.checkpoint:
-        est = DepthEstimator.from_checkpoint(ck, device="cpu")
+    estimators = {str(ck): DepthEstimator.from_checkpoint(ck, device="cpu") for ck in args.checkpoint}
+    if args.untrained:
+        torch.manual_seed(0)
+        untrained = DepthEstimator.from_checkpoint(args.checkpoint[0], device="cpu")
+        for module in untrained.depth_net.modules():
+            if hasattr(module, "reset_parameters"):
+                module.reset_parameters()
+        estimators["untrained network"] = untrained
+    for name, est in estimators.items():
 
         def model(t, xy, est=est):
             rgb = torch.from_numpy(np.repeat(image(t)[None, None], 3, axis=1).astype(np.float32) / 255.0)
             depth = est.predict_batch(rgb)[0, 0].numpy()
             return depth[np.round(xy[:, 1]).astype(int), np.round(xy[:, 0]).astype(int)]
 
-        predictors[str(ck)] = model
+        predictors[name] = model
 
     results = {}
     for name, fn in predictors.items():
