@@ -76,8 +76,14 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
         assert {"network", "zero motion", "constant velocity", "two-view geometry"} <= set(r)
     # Two-view geometry on the real frames is far better than standing still.
     assert rows["all frames"]["two-view geometry"][0] < 0.2 * rows["all frames"]["zero motion"][0]
+    # The held-out tail's depth, at points triangulated with the ground-truth poses, beside its references.
+    depth = summary["depth_held_out"]
+    assert depth["frames"] == [24] and depth["points"] > 0  # tail 24-29: only 24 has 5 frames after it
+    assert set(depth["results"]) == {"fitted depth network", "row prior (training frames' points)",
+                                     "one depth for every pixel"}
+    assert all(0 <= r["abs_rel"] < 1 and 0 <= r["a1"] <= 1 for r in depth["results"].values())
     html = (out / "report.html").read_text()
-    assert "two-view geometry" in html and "constant velocity" in html
+    assert "two-view geometry" in html and "constant velocity" in html and "Depth on the held-out frames" in html
     assert (out / "predict" / "k07_trajectory.png").is_file() and (out / "predict" / "k07_poses_two_view.txt").is_file()
     assert list((out / "predict" / "pointcloud").glob("*.ply"))
     assert "pose teacher: two-view geometry decided" in capsys.readouterr().out

@@ -6,7 +6,9 @@ the last ``data.options.val_fraction`` of the clip held out), by default with cl
 as the pose network's prior and teacher (``objective.pose_prior``, ``objective.pose_teacher_weight``) and its
 triangulated tracks as a scale-free target for depth (``objective.sparse_depth_weight``);
 with ground-truth poses, the pose evaluation beside zero motion, constant velocity and two-view geometry
-over the whole clip, its training part and its held-out tail; predictions (depth video, trajectory beside
+over the whole clip, its training part and its held-out tail, and the depth on the held-out tail against
+points triangulated with those poses (:mod:`dipe.evaluation.triangulated_depth`) beside the row prior of
+the training frames' points and one depth for every pixel; predictions (depth video, trajectory beside
 the two-view one, a point cloud of the middle frame); ``OUT/report.html``.
 """
 
@@ -53,6 +55,7 @@ class FitResult:
     checkpoint: Path | None = None
     report: Path | None = None
     pose: dict[str, Any] | None = None
+    depth: dict[str, Any] | None = None  # held-out depth (dipe.evaluation.triangulated_depth.HeldOutDepth)
     train_wall_s: float = 0.0
     steps: int = 0
 
@@ -157,7 +160,37 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)
-    return report, split_pose_table(report, gt, pairs, ranges)
+    return report, split_pose_table(report, gt, pairs, ranges), _held_out_depth(checkpoint, seq, gt, ranges, printer)
+
+
+def _held_out_depth(checkpoint: Path, seq, gt: np.ndarray, ranges: dict[str, range], printer: Printer):
+    """The fitted depth on the held-out tail at points triangulated with the ground-truth poses, or None
+    (with a line saying why) when the tail is too short or OpenCV is missing."""
+    import torch
+    from PIL import Image
+
+    from dipe.data.folder import image_size
+    from dipe.evaluation.triangulated_depth import held_out_depth
+    from dipe.evaluation.two_view_reference import K_pixels_from_norm
+    from dipe.inference import DepthEstimator
+    from dipe.two_view import TwoViewUnavailable
+
+    est = DepthEstimator.from_checkpoint(checkpoint)
+
+    def depth_map(t: int) -> np.ndarray:
+        with Image.open(seq.frames[t]) as im:
+            rgb = np.asarray(im.convert("RGB"), np.float32) / 255.0
+        return est.predict_batch(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0, 0].cpu().numpy()
+
+    printer("fit: depth on the held-out tail against points triangulated with the ground-truth poses")
+    K = K_pixels_from_norm(seq.K_norm, *image_size(seq.frames[0]))
+    try:
+        held = held_out_depth({"fitted depth network": depth_map}, seq.frames, K, gt,
+                              ranges["held-out tail"], ranges["training frames"])
+    except (ValueError, TwoViewUnavailable) as exc:
+        printer(f"fit: held-out depth skipped: {exc}")
+        return None
+    return {"frames": held.frames, "points": held.points, "results": held.results}
 
 
 def _predict(checkpoint: Path, options: FitOptions, ds, out: Path) -> Any:
@@ -195,6 +228,14 @@ def _write_report(options: FitOptions, check, result: FitResult, rows, predict, 
         if (out / "pose" / "trajectory.png").is_file():
             blocks.append(Figure("pose/trajectory.png", "Ground truth and the fitted network's path, Sim(3)-aligned."))
         sections.append(Section("Ego-motion against the ground truth", blocks))
+    if result.depth:
+        d = result.depth
+        sections.append(Section("Depth on the held-out frames", [Table(
+            ["predictor", "AbsRel", "RMSE log", "delta < 1.25"],
+            [[n, f"{r['abs_rel']:.3f}", f"{r['rmse_log']:.3f}", f"{r['a1']:.3f}"] for n, r in d["results"].items()],
+            caption=f"Frames {d['frames'][0]}-{d['frames'][-1]}, {d['points']} points triangulated with the "
+            "ground-truth poses; each prediction median-scaled per frame.",
+        )]))
     if predict is not None and predict.videos:
         v = predict.videos[0]
         blocks = []
@@ -231,10 +272,13 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     rows: list[dict] = []
     clip = _whole_clip(options, config)
     if options.poses is not None:
-        report, rows = _evaluate_pose(trained.last_checkpoint, options, config, clip, out / "pose", printer)
+        report, rows, result.depth = _evaluate_pose(trained.last_checkpoint, options, config, clip, out / "pose",
+                                                    printer)
         result.pose = {"rows": rows, "two_view": report.two_view}
         for r in rows:
             printer("fit: " + r["frames"] + ": " + ", ".join(f"{k} {_cell(v)}" for k, v in r.items() if k != "frames"))
+        for name, r in (result.depth or {}).get("results", {}).items():
+            printer(f"fit: held-out depth, {name}: AbsRel {r['abs_rel']:.3f}")
     printer("fit: predictions (depth video, trajectory, point cloud)")
     predict = _predict(trained.last_checkpoint, options, clip, out / "predict")
     result.report = _write_report(options, check, result, rows, predict, out)
@@ -243,7 +287,7 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     summary = {"clip": str(options.clip), "steps": result.steps, "train_wall_s": result.train_wall_s,
                "teacher": options.teacher, "prior": options.prior,
                "sparse_depth": options.sparse_depth, "seed": options.seed, "init": options.init,
-               "pose": rows}
+               "pose": rows, "depth_held_out": result.depth}
     atomic_write_text(out / "fit.json", json.dumps(summary, indent=1, default=list) + "\n")
     printer(f"fit: wrote {result.report}")
     return result
