@@ -27,8 +27,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT.parent / "shared" / "data" / "kitti_odom_sample"
-TAIL = range(144, 155)
-PRIOR_FRAMES = range(0, 138)
+TAIL = range(144, 160)  # the held-out tail; tracks start at 144-154
+PRIOR_FRAMES = range(0, 143)  # the training frames; tracks start at 0-137
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -85,5 +85,5 @@ def test_held_out_depth_refuses_a_tail_too_short_to_triangulate():
 
     frames = [np.zeros((8, 8), np.uint8)] * 6
     poses = np.repeat(np.eye(4)[None], 6, axis=0)
-    with pytest.raises(ValueError, match="has 5 frames after it"):
+    with pytest.raises(ValueError, match="has 5 frames after it, inside the range"):
         held_out_depth({"net": lambda t: np.ones((8, 8))}, frames, K, poses, score=[3, 4, 5], prior=[0])

@@ -164,11 +164,14 @@ def held_out_depth(
 ) -> HeldOutDepth:
     """Each ``depth_maps[name](t)`` (the depth ``[H, W]`` of frame ``t`` at the frames' size) scored at the
     points triangulated on ``score`` frames, beside one depth for every pixel and the row prior of the
-    points on ``prior`` frames."""
+    points on ``prior`` frames. Only frames whose tracks end inside their own range are used, so that the
+    held-out frames never shape the prior."""
+    score = [t for t in score if t + gap in score]
+    prior = [t for t in prior if t + gap in prior]
     scored = triangulated_frames(frames, K, poses, score, gap)
     if not scored:
-        frames_text = f"{min(score)}-{max(score)}" if len(score) else "(none)"
-        raise ValueError(f"none of frames {frames_text} has {gap} frames after it to triangulate with")
+        raise ValueError(f"no frame of the scored range has {gap} frames after it, inside the range, to "
+                         "triangulate with")
     some = next(iter(scored.values()))
     height = some.size[1]
     row_prior = row_prior_of_points(triangulated_frames(frames, K, poses, prior, gap), height)
