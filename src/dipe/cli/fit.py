@@ -16,7 +16,8 @@ def register(subparsers) -> None:
         description="Checks the clip (stops before training when it cannot teach depth, e.g. a still camera), "
         "trains on it with classical two-view geometry as the pose network's teacher, evaluates the pose "
         "beside zero motion, constant velocity and two-view geometry when --poses is given (whole clip, "
-        "training part and held-out tail), writes predictions (depth video, trajectory beside two-view "
+        "training part and held-out tail) and the held-out tail's depth at points triangulated with those "
+        "poses, writes predictions (depth video, trajectory beside two-view "
         "geometry's, a point cloud) and OUT/report.html. Intrinsics as for training: a calib.txt beside the "
         "clip, --data.options.intrinsics '[fx, fy, cx, cy]' or --data.options.fov DEGREES. Other keys of the "
         "synth_demo config as --section.key value. Training prints its speed and expected end.",
