@@ -95,10 +95,9 @@ def main(argv: list[str] | None = None) -> int:
             ground_truth="KITTI raw sample Velodyne scans of frames 21-39 in camera 2, published pixel convention; "
             "row prior from the scans of frames 0-18"
         )
-        report = evaluate_depth(
-            estimator.predict_batch, dataset(EVAL_FRAMES, "eval"), options, reference_prior=prior, out_dir=args.out
-        )
-        constant = evaluate_depth(lambda images: torch.ones_like(images[:, :1]), dataset(EVAL_FRAMES, "eval"), options)
+        eval_set = dataset(EVAL_FRAMES, "eval")
+        report = evaluate_depth(estimator.predict_batch, eval_set, options, reference_prior=prior, out_dir=args.out)
+        constant = evaluate_depth(lambda images: torch.ones_like(images[:, :1]), eval_set, options)
     print(report.markdown().rstrip("\n"))
     print("| reference: one depth for every pixel | " + " | ".join(f"{constant.metrics[k]:.3f}" for k in DEPTH_METRICS)
           + " |")

@@ -36,12 +36,14 @@ __all__ = [
     "TwoViewConfig",
     "TwoViewUnavailable",
     "chain_pairs",
+    "corners",
     "pair_geometry",
     "read_grey",
     "require_cv2",
     "scale_K_pixels",
     "sequence_geometry",
     "to_grey_uint8",
+    "track_points",
     "triangulate",
 ]
 
@@ -236,11 +238,24 @@ def _failed(reason: str, tracks: int = 0, inliers: int = 0, rotation=np.nan, par
     )
 
 
-def _tracks(cv2, a: np.ndarray, b: np.ndarray, cfg: TwoViewConfig) -> tuple[np.ndarray, np.ndarray]:
-    corners = cv2.goodFeaturesToTrack(a, cfg.max_corners, cfg.quality, cfg.min_distance)
-    if corners is None:
-        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    p0 = corners.reshape(-1, 1, 2).astype(np.float32)
+def corners(image: np.ndarray, config: TwoViewConfig | None = None) -> np.ndarray:
+    """Shi-Tomasi corners ``[N, 2]`` float32 of a greyscale uint8 image, as the pairs track them."""
+    cv2 = require_cv2()
+    cfg = config or TwoViewConfig()
+    found = cv2.goodFeaturesToTrack(image, cfg.max_corners, cfg.quality, cfg.min_distance)
+    return np.zeros((0, 2), np.float32) if found is None else found.reshape(-1, 2).astype(np.float32)
+
+
+def track_points(
+    a: np.ndarray, b: np.ndarray, points: np.ndarray, config: TwoViewConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal Lucas-Kanade from greyscale ``a`` to ``b``: where ``points`` ``[N, 2]`` went, and which
+    are kept (tracked both ways, back within ``fb_px`` of the start, and inside ``b``)."""
+    cv2 = require_cv2()
+    cfg = config or TwoViewConfig()
+    if not len(points):
+        return np.zeros((0, 2), np.float32), np.zeros(0, bool)
+    p0 = points.reshape(-1, 1, 2).astype(np.float32)
     lk = dict(winSize=(cfg.window, cfg.window), maxLevel=cfg.max_level)
     p1, st, _ = cv2.calcOpticalFlowPyrLK(a, b, p0, None, **lk)
     back, st_back, _ = cv2.calcOpticalFlowPyrLK(b, a, p1, None, **lk)
@@ -248,8 +263,13 @@ def _tracks(cv2, a: np.ndarray, b: np.ndarray, cfg: TwoViewConfig) -> tuple[np.n
     H, W = a.shape
     q = p1.reshape(-1, 2)
     inside = (q[:, 0] >= 0) & (q[:, 0] <= W - 1) & (q[:, 1] >= 0) & (q[:, 1] <= H - 1)
-    good = (st.reshape(-1) == 1) & (st_back.reshape(-1) == 1) & (fb < cfg.fb_px) & inside
-    return p0.reshape(-1, 2)[good], q[good]
+    return q, (st.reshape(-1) == 1) & (st_back.reshape(-1) == 1) & (fb < cfg.fb_px) & inside
+
+
+def _tracks(a: np.ndarray, b: np.ndarray, cfg: TwoViewConfig) -> tuple[np.ndarray, np.ndarray]:
+    p0 = corners(a, cfg)
+    p1, good = track_points(a, b, p0, cfg)
+    return p0[good], p1[good]
 
 
 def pair_geometry(
@@ -268,7 +288,7 @@ def pair_geometry(
     a, b = to_grey_uint8(image_a), to_grey_uint8(image_b)
     if a.shape != b.shape:
         raise ValueError(f"two frames of different sizes: {a.shape} and {b.shape}")
-    p0, p1 = _tracks(cv2, a, b, cfg)
+    p0, p1 = _tracks(a, b, cfg)
     n = len(p0)
     if n < cfg.min_tracks:
         return _failed(f"too few tracks ({n} < {cfg.min_tracks})", n)

@@ -160,7 +160,7 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     )
     gap = max(abs(o) for o in config.data.offsets)
     ranges = _ranges(len(gt), float(config.data.options.get("val_fraction", 0.1)), gap)
-    return report, split_pose_table(report, gt, pairs, ranges), _held_out_depth(checkpoint, seq, gt, ranges, printer)
+    return report, split_pose_table(report, gt, pairs, ranges), gt, ranges
 
 
 def _held_out_depth(checkpoint: Path, seq, gt: np.ndarray, ranges: dict[str, range], printer: Printer):
@@ -272,11 +272,12 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     rows: list[dict] = []
     clip = _whole_clip(options, config)
     if options.poses is not None:
-        report, rows, result.depth = _evaluate_pose(trained.last_checkpoint, options, config, clip, out / "pose",
-                                                    printer)
+        report, rows, gt, ranges = _evaluate_pose(trained.last_checkpoint, options, config, clip, out / "pose",
+                                                  printer)
         result.pose = {"rows": rows, "two_view": report.two_view}
         for r in rows:
             printer("fit: " + r["frames"] + ": " + ", ".join(f"{k} {_cell(v)}" for k, v in r.items() if k != "frames"))
+        result.depth = _held_out_depth(trained.last_checkpoint, clip.sequences[0], gt, ranges, printer)
         for name, r in (result.depth or {}).get("results", {}).items():
             printer(f"fit: held-out depth, {name}: AbsRel {r['abs_rel']:.3f}")
     printer("fit: predictions (depth video, trajectory, point cloud)")

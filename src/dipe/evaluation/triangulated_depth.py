@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dipe.two_view import SparseDepth, TwoViewConfig, read_grey, require_cv2
+from dipe.two_view import SparseDepth, TwoViewConfig, corners, read_grey, require_cv2, track_points
 
 __all__ = [
     "HeldOutDepth",
@@ -35,26 +35,14 @@ ROW_PRIOR = "row prior (training frames' points)"
 
 
 def chained_tracks(greys: Sequence[np.ndarray], config: TwoViewConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Corners of the first image tracked frame to frame to the last, each step checked forward-backward
-    as :func:`dipe.two_view.pair_geometry` checks its tracks: pixels ``[N, 2]`` in the first and the last."""
-    cv2 = require_cv2()
-    cfg = config or TwoViewConfig()
-    corners = cv2.goodFeaturesToTrack(greys[0], cfg.max_corners, cfg.quality, cfg.min_distance)
-    if corners is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    start = corners.reshape(-1, 2).astype(np.float32)
-    now = start.copy()
-    alive = np.ones(len(start), bool)
-    lk = dict(winSize=(cfg.window, cfg.window), maxLevel=cfg.max_level)
-    H, W = greys[0].shape
+    """Corners of the first image tracked frame to frame to the last, each step checked as the pairs of
+    :func:`dipe.two_view.pair_geometry` are (:func:`dipe.two_view.track_points`): pixels ``[N, 2]`` in the
+    first image and in the last."""
+    start = corners(greys[0], config)
+    now, alive = start, np.ones(len(start), bool)
     for a, b in zip(greys[:-1], greys[1:], strict=True):
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(a, b, now.reshape(-1, 1, 2), None, **lk)
-        back, st_back, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, **lk)
-        nxt, back = nxt.reshape(-1, 2), back.reshape(-1, 2)
-        inside = (nxt[:, 0] >= 0) & (nxt[:, 0] <= W - 1) & (nxt[:, 1] >= 0) & (nxt[:, 1] <= H - 1)
-        fb = np.linalg.norm(back - now, axis=1)
-        alive &= (st.ravel() == 1) & (st_back.ravel() == 1) & (fb < cfg.fb_px) & inside
-        now = nxt
+        now, good = track_points(a, b, now, config)
+        alive &= good
     return start[alive].astype(np.float64), now[alive].astype(np.float64)
 
 
@@ -111,11 +99,16 @@ def triangulated_frames(
     return out
 
 
+def _pixel(coords: np.ndarray, size: int) -> np.ndarray:
+    """Nearest pixel index of coordinates (OpenCV's: pixel centres at integers), clamped to ``[0, size)``."""
+    return np.clip(np.round(coords).astype(int), 0, size - 1)
+
+
 def row_prior_of_points(points: Mapping[int, SparseDepth], height: int) -> np.ndarray:
     """Mean point depth per image row ``[height]``, rows without points interpolated from their neighbours."""
     total, count = np.zeros(height), np.zeros(height)
     for p in points.values():
-        rows = np.clip(np.round(p.xy[:, 1]).astype(int), 0, height - 1)
+        rows = _pixel(p.xy[:, 1], height)
         np.add.at(total, rows, p.depth)
         np.add.at(count, rows, 1)
     if not count.any():
@@ -177,12 +170,9 @@ def held_out_depth(
     row_prior = row_prior_of_points(triangulated_frames(frames, K, poses, prior, gap), height)
 
     def sample(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        rows = np.clip(np.round(xy[:, 1]).astype(int), 0, depth.shape[0] - 1)
-        cols = np.clip(np.round(xy[:, 0]).astype(int), 0, depth.shape[1] - 1)
-        return depth[rows, cols]
+        return depth[_pixel(xy[:, 1], depth.shape[0]), _pixel(xy[:, 0], depth.shape[1])]
 
     results = {name: score_at_points(lambda t, xy, fn=fn: sample(fn(t), xy), scored) for name, fn in depth_maps.items()}
-    rows_of = lambda xy: np.clip(np.round(xy[:, 1]).astype(int), 0, height - 1)  # noqa: E731
-    results[ROW_PRIOR] = score_at_points(lambda t, xy: row_prior[rows_of(xy)], scored)
+    results[ROW_PRIOR] = score_at_points(lambda t, xy: row_prior[_pixel(xy[:, 1], height)], scored)
     results[CONSTANT] = score_at_points(lambda t, xy: np.ones(len(xy)), scored)
     return HeldOutDepth(sorted(scored), sum(len(p) for p in scored.values()), results)
