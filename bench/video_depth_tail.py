@@ -24,9 +24,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from video_depth_raw import input_size
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from video_depth_raw import input_size  # noqa: E402  (the one --size parser)
+
 SAMPLE = ROOT.parent / "shared" / "data" / "kitti_odom_sample"
 TAIL = range(144, 160)  # the held-out tail; tracks start at 144-154
 PRIOR_FRAMES = range(0, 143)  # the training frames; tracks start at 0-137
