@@ -3,7 +3,7 @@ beside the row prior (mean ground-truth depth per image row): the depth half of 
 "Your own video" section.
 
     python bench/video_depth_raw.py --checkpoint runs/kitti07/train/checkpoints/last.ckpt \\
-        [--data ../shared/data/kitti_raw_sample] [--size 640x192] [--out runs/kitti07/depth_raw]
+        [--data ../shared/data/kitti_raw_sample] [--data.height 192 --data.width 640] [--out runs/kitti07/depth_raw]
 
 The sample has Velodyne scans for frames 0, 3, ..., 39. The row prior is built from the scans of frames
 0-18 and the predictors are scored on frames 21-39 (Garg crop, 1e-3-80 m, per-image median scaling,
@@ -59,21 +59,17 @@ def write_video(data: Path, out: Path) -> None:
     print(f"wrote {out} ({len(frames)} frames, {stream.width}x{stream.height}) and {out.parent / 'calib.txt'}")
 
 
-def input_size(text: str) -> dict[str, int]:
-    """``"640x192"`` -> the inference overrides ``{"data.width": 640, "data.height": 192}``."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 640x192") from None
-    return {"data.width": width, "data.height": height}
+def size_overrides(args: argparse.Namespace) -> dict[str, int]:
+    """``--data.height``/``--data.width``, as ``dipe predict`` takes them: the estimator's overrides."""
+    return {k: v for k, v in (("data.height", args.height), ("data.width", args.width)) if v is not None}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path)
     p.add_argument("--data", type=Path, default=SAMPLE)
-    p.add_argument("--size", type=input_size, metavar="WxH",
-                   help="the depth network's input size at inference, e.g. 640x192 (default: as trained)")
+    p.add_argument("--data.height", dest="height", type=int, help="the network's input height at inference")
+    p.add_argument("--data.width", dest="width", type=int, help="and width (default: the size it was trained at)")
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "kitti07" / "depth_raw")
     p.add_argument("--video", type=Path, help="also write the sample's frames as this mp4 (+ calib.txt)")
     args = p.parse_args(argv)
@@ -90,7 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     from dipe.evaluation.row_prior import row_depth_prior
     from dipe.inference import DepthEstimator
 
-    estimator = DepthEstimator.from_checkpoint(args.checkpoint, device="cpu", overrides=args.size)
+    try:
+        estimator = DepthEstimator.from_checkpoint(args.checkpoint, device="cpu", overrides=size_overrides(args))
+    except ValueError as e:  # a size the encoder cannot take: one line, no traceback
+        p.error(str(e))
     with tempfile.TemporaryDirectory() as tmp:
         def dataset(frames: list[int], name: str) -> KittiRawDataset:
             split = Path(tmp) / f"{name}.txt"

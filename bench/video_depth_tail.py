@@ -3,7 +3,7 @@ fit learn the depth of its street?", beside the raw sample's "does it carry to a
 (bench/video_depth_raw.py).
 
     python bench/video_depth_tail.py --checkpoint runs/fit07_s0/train/checkpoints/last.ckpt \\
-        [--data ../shared/data/kitti_odom_sample] [--size 640x192] [--out runs/fit07_s0/depth_tail]
+        [--data ../shared/data/kitti_odom_sample] [--data.height 192 --data.width 640] [--out runs/fit07_s0/depth_tail]
 
 The odometry sample has no depth sensor, so the ground truth is points triangulated with the ground-truth
 poses, which no fit sees (:mod:`dipe.evaluation.triangulated_depth`, tracks over 5 frames). The lowest
@@ -27,7 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from video_depth_raw import input_size  # noqa: E402  (the one --size parser)
+from video_depth_raw import size_overrides  # noqa: E402
 
 SAMPLE = ROOT.parent / "shared" / "data" / "kitti_odom_sample"
 TAIL = range(144, 160)  # the held-out tail; tracks start at 144-154
@@ -38,8 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path, action="append", required=True, help="repeatable")
     p.add_argument("--data", type=Path, default=SAMPLE)
-    p.add_argument("--size", type=input_size, metavar="WxH",
-                   help="the depth network's input size at inference, e.g. 640x192 (default: as trained)")
+    p.add_argument("--data.height", dest="height", type=int, help="the network's input height at inference")
+    p.add_argument("--data.width", dest="width", type=int, help="and width (default: the size it was trained at)")
     p.add_argument("--out", type=Path, help="write depth_tail.json here")
     p.add_argument("--untrained", action="store_true",
                    help="also score the first checkpoint's network with its parameters reset (seed 0)")
@@ -56,12 +56,14 @@ def main(argv: list[str] | None = None) -> int:
     K = projection_matrix(read_kitti_calib(seq / "calib.txt"), "P0", seq / "calib.txt")[:, :3]
     poses = read_poses(args.data / "poses" / "07.txt")
     frames = sorted((seq / "image_0").glob("*.png"))[:160]
-    estimators = {
-        str(ck): DepthEstimator.from_checkpoint(ck, device="cpu", overrides=args.size) for ck in args.checkpoint
-    }
+    size = size_overrides(args)
+    try:
+        estimators = {str(c): DepthEstimator.from_checkpoint(c, device="cpu", overrides=size) for c in args.checkpoint}
+    except ValueError as e:  # a size the encoder cannot take: one line, no traceback
+        p.error(str(e))
     if args.untrained:
         torch.manual_seed(0)
-        untrained = DepthEstimator.from_checkpoint(args.checkpoint[0], device="cpu", overrides=args.size)
+        untrained = DepthEstimator.from_checkpoint(args.checkpoint[0], device="cpu", overrides=size)
         for module in untrained.depth_net.modules():
             if hasattr(module, "reset_parameters"):
                 module.reset_parameters()
