@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -190,7 +190,7 @@ def _held_out_depth(checkpoint: Path, seq, gt: np.ndarray, ranges: dict[str, ran
     except (ValueError, TwoViewUnavailable) as exc:
         printer(f"fit: held-out depth skipped: {exc}")
         return None
-    return {"frames": held.frames, "points": held.points, "results": held.results}
+    return asdict(held)
 
 
 def _predict(checkpoint: Path, options: FitOptions, ds, out: Path) -> Any:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dipe.two_view import SparseDepth, TwoViewConfig, corners, read_grey, require_cv2, track_points
+from dipe.two_view import SparseDepth, TwoViewConfig, corners, read_grey, require_cv2, to_grey_uint8, track_points
 
 __all__ = [
     "HeldOutDepth",
@@ -76,14 +76,15 @@ def triangulate_with_poses(
 def triangulated_frames(
     frames: Sequence[str | Path | np.ndarray], K: np.ndarray, poses: np.ndarray, targets: Sequence[int], gap: int = 5
 ) -> dict[int, SparseDepth]:
-    """Triangulated points of each target frame ``t`` (tracked to ``t + gap``); ``poses`` camera-to-world
-    ``[N, 4, 4]`` in metres, one per frame; targets without ``gap`` frames after them are left out."""
+    """Triangulated points of each target frame ``t`` (tracked to ``t + gap``); ``frames`` image files or
+    arrays (any layout :func:`dipe.two_view.to_grey_uint8` takes); ``poses`` camera-to-world ``[N, 4, 4]``
+    in metres, one per frame; targets without ``gap`` frames after them are left out."""
     cache: dict[int, np.ndarray] = {}
 
     def grey(i: int) -> np.ndarray:
         if i not in cache:
             f = frames[i]
-            cache[i] = read_grey(f) if isinstance(f, (str, Path)) else np.asarray(f)
+            cache[i] = read_grey(f) if isinstance(f, (str, Path)) else to_grey_uint8(f)
         return cache[i]
 
     out: dict[int, SparseDepth] = {}
