@@ -109,3 +109,80 @@ def test_augmented_dataset_is_a_function_of_seed_epoch_index():
     assert len(outcomes) == 4  # jitter x flip: all four combinations occur over epochs
     batch = collate([ds[DrawKey(i, 0)] for i in range(4)])
     assert batch.frames_aug is not None and batch.frames_aug.shape == batch.frames.shape
+
+
+def _ramp_sample(H: int = 24, W: int = 40) -> Sample:
+    """Frames whose channels are the pixel centres' normalised u, v and u * v: known values at any point."""
+    v, u = torch.meshgrid((torch.arange(H) + 0.5) / H, (torch.arange(W) + 0.5) / W, indexing="ij")
+    frame = torch.stack([u, v, u * v])
+    K = torch.tensor([[0.6, 0.0, 0.45], [0.0, 1.9, 0.52], [0.0, 0.0, 1.0]])
+    uv = torch.tensor([[0.1, 0.1], [0.5, 0.5], [0.95, 0.4]])
+    return Sample(
+        frames=frame.expand(3, 3, H, W).clone(),
+        offsets=(0, -1, 1),
+        K_norm=K,
+        depth=torch.arange(2 * H * 2 * W, dtype=torch.float32).reshape(1, 2 * H, 2 * W) + 1,
+        poses=torch.eye(4).repeat(3, 1, 1),
+        sparse_uv=uv,
+        sparse_depth=torch.ones(3),
+        sparse_valid=torch.tensor([True, True, False]),
+    )
+
+
+def test_crop_intrinsics_agree_with_the_pixels_they_describe():
+    from dipe.data.augment import CropBox, crop_sample
+
+    s = _ramp_sample()
+    box = CropBox(top=4, left=8, h=16, w=24, height=24, width=40)
+    c = crop_sample(s, box)
+    assert c.frames.shape == s.frames.shape and c.depth.shape == s.depth.shape
+    # a 3-D point seen through both intrinsics: its cropped-image position holds the colour the original had
+    X = torch.tensor([0.7, -0.3, 5.0])
+    p, q = s.K_norm @ X, c.K_norm @ X
+    u, v = float(p[0] / p[2]), float(p[1] / p[2])
+    u2, v2 = float(q[0] / q[2]), float(q[1] / q[2])
+    assert abs(u2 - (u - 8 / 40) / (24 / 40)) < 1e-6 and abs(v2 - (v - 4 / 24) / (16 / 24)) < 1e-6
+    # the ramp is linear, so bilinear upsampling is exact away from the border: pixel (i, j) of the crop
+    # holds the original u, v of the point it maps from
+    i, j = 10, 20
+    uc, vc = (j + 0.5) / 40, (i + 0.5) / 24
+    assert abs(float(c.frames[0, 0, i, j]) - (8 / 40 + uc * 24 / 40)) < 1e-4
+    assert abs(float(c.frames[0, 1, i, j]) - (4 / 24 + vc * 16 / 24)) < 1e-4
+    # poses are the camera's and do not change; nearest-neighbour depth keeps only values it had
+    assert torch.equal(c.poses, s.poses)
+    assert set(c.depth.unique().tolist()) <= set(s.depth.unique().tolist())
+    # sparse points follow the crop; one outside it is dropped, one invalid stays invalid
+    assert torch.allclose(c.sparse_uv[1], torch.tensor([(0.5 - 0.2) / 0.6, (0.5 - 4 / 24) / (16 / 24)]))
+    assert c.sparse_valid.tolist() == [False, True, False]
+    # the whole image is no crop at all
+    assert crop_sample(s, CropBox(0, 0, 24, 40, 24, 40)) is s
+
+
+def test_crop_is_checked_and_drawn_inside_the_image():
+    import pytest
+
+    from dipe.data.augment import CropBox, crop_sample, draw_crop
+
+    with pytest.raises(ValueError, match="inside"):
+        CropBox(top=10, left=0, h=20, w=40, height=24, width=40)
+    with pytest.raises(ValueError, match="24x40"):
+        crop_sample(_ramp_sample(), CropBox(0, 0, 8, 8, 12, 12))
+    g = torch.Generator().manual_seed(0)
+    boxes = [draw_crop(g, 96, 320, 1.25) for _ in range(200)]
+    assert all(77 <= b.h <= 96 and 256 <= b.w <= 320 for b in boxes)  # 1/s of each side, s in [1, 1.25]
+    assert len({(b.top, b.left) for b in boxes}) > 100  # placed at random
+    assert max(b.h for b in boxes) - min(b.h for b in boxes) > 10
+
+
+def test_zoom_off_draws_as_before_and_on_changes_the_intrinsics():
+    s = _ramp_sample()
+    g_old, g_new = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
+    old = augment_sample(s, g_old, jitter_prob=0.5, flip_prob=0.5)
+    new = augment_sample(s, g_new, jitter_prob=0.5, flip_prob=0.5, crop_prob=0.0, crop_scale=2.0)
+    assert torch.equal(old.frames_aug, new.frames_aug) and torch.equal(g_old.get_state(), g_new.get_state())
+    zoomed = augment_sample(s, torch.Generator().manual_seed(4), jitter_prob=0.0, flip_prob=0.0,
+                            crop_prob=1.0, crop_scale=2.0)
+    assert zoomed.K_norm[0, 0] > s.K_norm[0, 0] and zoomed.K_norm[1, 1] > s.K_norm[1, 1]
+    # the same factor on both axes (up to whole pixels): a zoom, not a stretch
+    fx, fy = float(zoomed.K_norm[0, 0] / s.K_norm[0, 0]), float(zoomed.K_norm[1, 1] / s.K_norm[1, 1])
+    assert abs(fx - fy) < 0.1

@@ -61,6 +61,8 @@ def test_overrides_are_typed():
         ({"trainer": {"max_steps": "ten"}}, ["trainer.max_steps", "ten"]),
         ({"data": {"dataset": "nope"}}, ["data.dataset", "nope"]),
         ({"trainer": {"max_time": "soon"}}, ["trainer.max_time", "soon"]),
+        ({"data": {"crop_prob": 1.5}}, ["data.crop_prob", "1.5"]),
+        ({"data": {"crop_scale": 0.8}}, ["data.crop_scale", "0.8"]),
     ],
 )
 def test_bad_values_name_the_key(tree, words):

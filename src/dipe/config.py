@@ -83,6 +83,10 @@ class DataConfig:
     augment: bool = True
     jitter_prob: float = 0.5
     flip_prob: float = 0.5
+    # Zoom (dipe.data.augment.crop_sample): the share of samples cut to a random window of 1/s of the image,
+    # s uniform in [1, crop_scale], and resized back with the intrinsics it implies; 0 turns it off
+    crop_prob: float = 0.0
+    crop_scale: float = 1.25
     val_max_samples: int = 0  # 0: the whole val split; else a fixed, evenly spaced subset
     eval_max_depth: float = 80.0  # validation depth metrics count ground truth in (1e-3, eval_max_depth)
     options: dict[str, Any] = field(default_factory=dict)  # dataset-specific constructor arguments
@@ -591,9 +595,11 @@ def validate_config(config: RunConfig) -> None:
         raise ValueError(f"config key 'data.num_workers' must be an integer >= 0 or auto, got {d.num_workers!r}")
     if not isinstance(d.memory_cache, bool) and d.memory_cache != "auto":
         raise ValueError(f"config key 'data.memory_cache' must be true, false or auto, got {d.memory_cache!r}")
-    for key in ("jitter_prob", "flip_prob"):
+    for key in ("jitter_prob", "flip_prob", "crop_prob"):
         if not 0.0 <= getattr(d, key) <= 1.0:
             raise ValueError(f"config key 'data.{key}' must be in [0, 1], got {getattr(d, key)}")
+    if not 1.0 <= d.crop_scale <= 4.0:
+        raise ValueError(f"config key 'data.crop_scale' must be in [1, 4], got {d.crop_scale}")
     if not d.eval_max_depth > 1e-3:
         raise ValueError(f"config key 'data.eval_max_depth' must be > 0.001, got {d.eval_max_depth}")
     if d.val_max_samples < 0:

@@ -5,6 +5,10 @@
   to ``frames_aug``, which only the networks see; the losses compare the un-jittered ``frames``.
 - Horizontal flip (p = 0.5) of every frame, the depth and motion maps, the principal point
   (``cx' = 1 - cx``) and the poses (mirrored through the camera's y-z plane).
+- Zoom (off by default, ``data.crop_prob``): one window of every frame, at most ``1 / crop_scale`` of the
+  image and at a random place, resized back to the input size, with the intrinsics it implies. A crop is
+  a change of intrinsics only, so the poses and the teacher's poses stay; sparse points outside it are
+  dropped. It varies how large things look and where the horizon lies, which a single clip never does.
 
 Randomness comes from an explicit generator. :class:`AugmentedDataset` seeds it from
 ``(seed, epoch, index)``, so a sample's augmentation does not depend on worker processes or on how
@@ -26,10 +30,13 @@ from dipe.geometry import flip_intrinsics
 
 __all__ = [
     "AugmentedDataset",
+    "CropBox",
     "DrawKey",
     "JitterParams",
     "apply_jitter",
     "augment_sample",
+    "crop_sample",
+    "draw_crop",
     "draw_jitter",
     "flip_sample",
 ]
@@ -125,16 +132,99 @@ def flip_sample(sample: Sample) -> Sample:
     )
 
 
+@dataclass(frozen=True)
+class CropBox:
+    """A crop in whole pixels of a ``height`` x ``width`` image: rows ``top:top+h``, columns ``left:left+w``."""
+
+    top: int
+    left: int
+    h: int
+    w: int
+    height: int
+    width: int
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.top and 0 <= self.left and 1 <= self.h and 1 <= self.w
+                and self.top + self.h <= self.height and self.left + self.w <= self.width):
+            raise ValueError(f"crop {self} does not lie inside a {self.height}x{self.width} image")
+
+
+def draw_crop(generator: torch.Generator, height: int, width: int, max_scale: float) -> CropBox:
+    """A window with both sides ``1/s`` of the image's, ``s`` uniform in ``[1, max_scale]``, placed uniformly.
+
+    Three draws, whatever the outcome.
+    """
+    s = _uniform(generator, 1.0, float(max_scale))
+    u_top = float(torch.rand((), generator=generator))
+    u_left = float(torch.rand((), generator=generator))
+    h = max(1, min(height, round(height / s)))
+    w = max(1, min(width, round(width / s)))
+    top = min(height - h, int(u_top * (height - h + 1)))
+    left = min(width - w, int(u_left * (width - w + 1)))
+    return CropBox(top, left, h, w, height, width)
+
+
+def crop_sample(sample: Sample, box: CropBox) -> Sample:
+    """Crop every frame (and ``frames_aug``) to ``box`` and resize back; intrinsics and sparse points follow.
+
+    In normalised, continuous-pixel coordinates the crop maps ``u`` to ``(u - left/W) / (w/W)`` exactly
+    (the resize samples pixel centres, ``align_corners=False``), so ``fx' = fx W / w`` and
+    ``cx' = (cx W - left) / w``, likewise in ``y``. Depth and motion maps, which may have another size, are
+    cut at the same fractions with nearest-neighbour resizing, so their values are never blended. Sparse
+    points that fall outside the window are marked invalid.
+    """
+    H, W = sample.frames.shape[-2:]
+    if (box.height, box.width) != (H, W):
+        raise ValueError(f"crop {box} is for a {box.height}x{box.width} image, the sample {sample.name!r} is {H}x{W}")
+    if (box.h, box.w) == (H, W):
+        return sample
+
+    def frames(x: Tensor | None) -> Tensor | None:
+        return None if x is None else TF.resized_crop(x, box.top, box.left, box.h, box.w, [H, W], antialias=True)
+
+    def label(x: Tensor | None) -> Tensor | None:
+        if x is None:
+            return None
+        h, w = x.shape[-2:]
+        top, left = round(box.top * h / H), round(box.left * w / W)
+        ch, cw = max(1, round(box.h * h / H)), max(1, round(box.w * w / W))
+        return TF.resized_crop(x, top, left, min(ch, h - top), min(cw, w - left), [h, w],
+                               interpolation=TF.InterpolationMode.NEAREST_EXACT)
+
+    x0, y0, sx, sy = box.left / W, box.top / H, box.w / W, box.h / H
+    K = sample.K_norm.clone()
+    K[0, 0], K[0, 2] = K[0, 0] / sx, (K[0, 2] - x0) / sx
+    K[1, 1], K[1, 2] = K[1, 1] / sy, (K[1, 2] - y0) / sy
+    uv, valid = sample.sparse_uv, sample.sparse_valid
+    if uv is not None:
+        uv = torch.stack([(uv[..., 0] - x0) / sx, (uv[..., 1] - y0) / sy], dim=-1)
+        inside = ((uv >= 0) & (uv <= 1)).all(dim=-1)
+        valid = inside if valid is None else valid & inside
+        uv = uv.clamp(0.0, 1.0)
+    return sample.with_(
+        frames=frames(sample.frames),
+        frames_aug=frames(sample.frames_aug),
+        depth=label(sample.depth),
+        motion=label(sample.motion),
+        K_norm=K,
+        sparse_uv=uv,
+        sparse_valid=valid,
+    )
+
+
 def augment_sample(
     sample: Sample,
     generator: torch.Generator,
     jitter_prob: float = 0.5,
     flip_prob: float = 0.5,
+    crop_prob: float = 0.0,
+    crop_scale: float = 1.25,
 ) -> Sample:
-    """Jitter (into ``frames_aug``) and flip with the given probabilities.
+    """Jitter (into ``frames_aug``), flip and zoom with the given probabilities.
 
     ``frames_aug`` is always set (equal to ``frames`` when not jittered) so that every sample of a batch
-    has it. The same number of random draws is made whatever happens, so one seed gives one outcome.
+    has it. The same number of random draws is made whatever happens, so one seed gives one outcome; the
+    zoom's draws come after the others and only when ``crop_prob > 0``, so runs without it draw as before.
     """
     u_jitter = float(torch.rand((), generator=generator))
     u_flip = float(torch.rand((), generator=generator))
@@ -143,6 +233,12 @@ def augment_sample(
     out = sample.with_(frames_aug=frames_aug)
     if u_flip < flip_prob:
         out = flip_sample(out)
+    if crop_prob > 0:
+        u_crop = float(torch.rand((), generator=generator))
+        H, W = sample.frames.shape[-2:]
+        box = draw_crop(generator, H, W, crop_scale)
+        if u_crop < crop_prob:
+            out = crop_sample(out, box)
     return out
 
 
@@ -161,11 +257,19 @@ class AugmentedDataset(Dataset):
     """
 
     def __init__(
-        self, dataset: Dataset, jitter_prob: float = 0.5, flip_prob: float = 0.5, seed: int = 0
+        self,
+        dataset: Dataset,
+        jitter_prob: float = 0.5,
+        flip_prob: float = 0.5,
+        seed: int = 0,
+        crop_prob: float = 0.0,
+        crop_scale: float = 1.25,
     ) -> None:
         self.dataset = dataset
         self.jitter_prob = float(jitter_prob)
         self.flip_prob = float(flip_prob)
+        self.crop_prob = float(crop_prob)
+        self.crop_scale = float(crop_scale)
         self.seed = int(seed)
 
     def __len__(self) -> int:
@@ -176,4 +280,6 @@ class AugmentedDataset(Dataset):
         sample = self.dataset[key.index]
         state = np.random.SeedSequence([self.seed, key.epoch, key.index]).generate_state(2, dtype=np.uint32)
         generator = torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
-        return augment_sample(sample, generator, self.jitter_prob, self.flip_prob)
+        return augment_sample(
+            sample, generator, self.jitter_prob, self.flip_prob, self.crop_prob, self.crop_scale
+        )

@@ -337,7 +337,10 @@ class DiPEDataModule(L.LightningDataModule):
         rank = trainer.global_rank if trainer is not None else 0
         dataset: Dataset = self.datasets.train
         if d.augment:
-            dataset = AugmentedDataset(dataset, d.jitter_prob, d.flip_prob, seed=self.config.trainer.seed)
+            dataset = AugmentedDataset(
+                dataset, d.jitter_prob, d.flip_prob, seed=self.config.trainer.seed,
+                crop_prob=d.crop_prob, crop_scale=d.crop_scale,
+            )
         else:  # the sampler's draw keys are not indices: the wrapper unpacks them
             dataset = KeyedDataset(dataset)
         self._sampler = EpochSampler(
