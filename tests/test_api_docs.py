@@ -49,7 +49,7 @@ def test_the_api_reference_builds_with_warnings_as_errors(tmp_path, own_sys_path
                       "dipe.inference.PoseEstimator.from_pretrained", "dipe.inference.INFERENCE_OVERRIDES"],
         "models": ["dipe.models.DepthNet", "dipe.models.PoseNet", "dipe.models.checkpoint.load_networks"],
         "data": ["dipe.data.Sample", "dipe.data.Batch", "dipe.data.folder.FolderDataset",
-                 "dipe.data.kitti.KittiRawDataset"],
+                 "dipe.data.kitti.KittiRawDataset", "dipe.data.augment.crop_sample"],
         "two_view": ["dipe.two_view.pair_geometry"],
         "training": ["dipe.training.step.compute_losses", "dipe.training.step.StepOutput"],
         "evaluation": ["dipe.evaluation.depth_metrics"],

@@ -1,4 +1,4 @@
-"""Training augmentation of a whole :class:`Sample` (docs/method.md#training-recipe).
+"""Training augmentation of a whole :class:`~dipe.data.Sample` (docs/method.md#training-recipe).
 
 - Colour jitter (p = 0.5): brightness, contrast, saturation 0.2, hue 0.1, with ONE set of parameters for
   every frame of the sample, so the photometric error between frames is not changed by it. The result goes
@@ -251,7 +251,7 @@ class DrawKey:
 
 
 class AugmentedDataset(Dataset):
-    """Wrap a dataset of :class:`Sample` with :func:`augment_sample`, seeded by ``(seed, epoch, index)``.
+    """Wrap a dataset of :class:`~dipe.data.Sample` with :func:`augment_sample`, seeded by ``(seed, epoch, index)``.
 
     Accepts plain integer indices (epoch 0) or :class:`DrawKey`. Runs in the worker processes.
     """
