@@ -123,6 +123,7 @@ def _ramp_sample(H: int = 24, W: int = 40) -> Sample:
         K_norm=K,
         depth=torch.arange(2 * H * 2 * W, dtype=torch.float32).reshape(1, 2 * H, 2 * W) + 1,
         poses=torch.eye(4).repeat(3, 1, 1),
+        motion=(torch.arange(H * W) % 4).to(torch.uint8).reshape(1, H, W),
         sparse_uv=uv,
         sparse_depth=torch.ones(3),
         sparse_valid=torch.tensor([True, True, False]),
@@ -151,6 +152,8 @@ def test_crop_intrinsics_agree_with_the_pixels_they_describe():
     # poses are the camera's and do not change; nearest-neighbour depth keeps only values it had
     assert torch.equal(c.poses, s.poses)
     assert set(c.depth.unique().tolist()) <= set(s.depth.unique().tolist())
+    assert c.motion.dtype == torch.uint8 and c.motion.shape == s.motion.shape
+    assert torch.equal(c.motion[0, 0, 0], s.motion[0, 4, 8])  # the window's first label, not a blend
     # sparse points follow the crop; one outside it is dropped, one invalid stays invalid
     assert torch.allclose(c.sparse_uv[1], torch.tensor([(0.5 - 0.2) / 0.6, (0.5 - 4 / 24) / (16 / 24)]))
     assert c.sparse_valid.tolist() == [False, True, False]
