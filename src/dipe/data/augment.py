@@ -5,8 +5,8 @@
   to ``frames_aug``, which only the networks see; the losses compare the un-jittered ``frames``.
 - Horizontal flip (p = 0.5) of every frame, the depth and motion maps, the principal point
   (``cx' = 1 - cx``) and the poses (mirrored through the camera's y-z plane).
-- Zoom (off by default, ``data.crop_prob``): one window of every frame, at most ``1 / crop_scale`` of the
-  image and at a random place, resized back to the input size, with the intrinsics it implies. A crop is
+- Zoom (off by default, ``data.crop_prob``): one window of every frame, each side between ``1 / crop_scale``
+  and all of the image's, at a random place, resized back to the input size, with the intrinsics it implies. A crop is
   a change of intrinsics only, so the poses and the teacher's poses stay; sparse points outside it are
   dropped. It varies how large things look and where the horizon lies, which a single clip never does.
 
