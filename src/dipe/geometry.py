@@ -34,6 +34,7 @@ __all__ = [
     "check_finite",
     "disp_to_depth",
     "depth_to_disp",
+    "crop_intrinsics",
     "flip_intrinsics",
     "intrinsics_from_integer_centres",
     "intrinsics_pyramid",
@@ -296,6 +297,23 @@ def flip_intrinsics(K_norm: Tensor) -> Tensor:
     """
     out = K_norm.clone()
     out[..., 0, 2] = 1.0 - K_norm[..., 0, 2]
+    return out
+
+
+def crop_intrinsics(K_norm: Tensor, left: float, top: float, width: float, height: float) -> Tensor:
+    """Normalised intrinsics of a window of the image, resized to any size (exact, continuous pixels).
+
+    The window's ``left``, ``top``, ``width`` and ``height`` are fractions of the image's. It maps ``u`` to
+    ``(u - left) / width``, so ``fx' = fx / width`` and ``cx' = (cx - left) / width``, likewise in ``y``.
+
+    Returns:
+        A new ``[..., 3, 3]`` tensor; the input is unchanged.
+    """
+    out = K_norm.clone()
+    out[..., 0, 0] = K_norm[..., 0, 0] / width
+    out[..., 0, 2] = (K_norm[..., 0, 2] - left) / width
+    out[..., 1, 1] = K_norm[..., 1, 1] / height
+    out[..., 1, 2] = (K_norm[..., 1, 2] - top) / height
     return out
 
 

@@ -5,10 +5,11 @@
   to ``frames_aug``, which only the networks see; the losses compare the un-jittered ``frames``.
 - Horizontal flip (p = 0.5) of every frame, the depth and motion maps, the principal point
   (``cx' = 1 - cx``) and the poses (mirrored through the camera's y-z plane).
-- Zoom (off by default, ``data.crop_prob``): one window of every frame, each side between ``1 / crop_scale``
-  and all of the image's, at a random place, resized back to the input size, with the intrinsics it implies. A crop is
-  a change of intrinsics only, so the poses and the teacher's poses stay; sparse points outside it are
-  dropped. It varies how large things look and where the horizon lies, which a single clip never does.
+- Zoom (off by default, ``data.crop_prob``): one window of every frame, each side between
+  ``1 / crop_scale`` and all of the image's, at a random place, resized back to the input size, with the
+  intrinsics it implies. A crop is a change of intrinsics only, so the poses and the teacher's poses stay;
+  sparse points outside it are dropped. It varies how large things look and where the horizon lies, which a
+  single clip never does.
 
 Randomness comes from an explicit generator. :class:`AugmentedDataset` seeds it from
 ``(seed, epoch, index)``, so a sample's augmentation does not depend on worker processes or on how
@@ -26,7 +27,7 @@ from torch.utils.data import Dataset
 from torchvision.transforms.v2 import functional as TF
 
 from dipe.data.sample import Sample
-from dipe.geometry import flip_intrinsics
+from dipe.geometry import crop_intrinsics, flip_intrinsics
 
 __all__ = [
     "AugmentedDataset",
@@ -167,9 +168,9 @@ def draw_crop(generator: torch.Generator, height: int, width: int, max_scale: fl
 def crop_sample(sample: Sample, box: CropBox) -> Sample:
     """Crop every frame (and ``frames_aug``) to ``box`` and resize back; intrinsics and sparse points follow.
 
-    In normalised, continuous-pixel coordinates the crop maps ``u`` to ``(u - left/W) / (w/W)`` exactly
-    (the resize samples pixel centres, ``align_corners=False``), so ``fx' = fx W / w`` and
-    ``cx' = (cx W - left) / w``, likewise in ``y``. Depth and motion maps, which may have another size, are
+    The resize samples pixel centres (``align_corners=False``), so the intrinsics are exactly
+    :func:`dipe.geometry.crop_intrinsics` of the window's fractions, and sparse points move by the same
+    map ``u -> (u - left/W) / (w/W)``. Depth and motion maps, which may have another size, are
     cut at the same fractions with nearest-neighbour resizing, so their values are never blended. Sparse
     points that fall outside the window are marked invalid.
     """
@@ -192,9 +193,6 @@ def crop_sample(sample: Sample, box: CropBox) -> Sample:
                                interpolation=TF.InterpolationMode.NEAREST_EXACT)
 
     x0, y0, sx, sy = box.left / W, box.top / H, box.w / W, box.h / H
-    K = sample.K_norm.clone()
-    K[0, 0], K[0, 2] = K[0, 0] / sx, (K[0, 2] - x0) / sx
-    K[1, 1], K[1, 2] = K[1, 1] / sy, (K[1, 2] - y0) / sy
     uv, valid = sample.sparse_uv, sample.sparse_valid
     if uv is not None:
         uv = torch.stack([(uv[..., 0] - x0) / sx, (uv[..., 1] - y0) / sy], dim=-1)
@@ -206,7 +204,7 @@ def crop_sample(sample: Sample, box: CropBox) -> Sample:
         frames_aug=frames(sample.frames_aug),
         depth=label(sample.depth),
         motion=label(sample.motion),
-        K_norm=K,
+        K_norm=crop_intrinsics(sample.K_norm, x0, y0, sx, sy),
         sparse_uv=uv,
         sparse_valid=valid,
     )
