@@ -59,6 +59,12 @@ def write_video(data: Path, out: Path) -> None:
     print(f"wrote {out} ({len(frames)} frames, {stream.width}x{stream.height}) and {out.parent / 'calib.txt'}")
 
 
+def add_size_arguments(p: argparse.ArgumentParser) -> None:
+    """``--data.height``/``--data.width``, the override syntax ``dipe predict`` takes, for the depth benches."""
+    p.add_argument("--data.height", dest="height", type=int, help="the network's input height at inference")
+    p.add_argument("--data.width", dest="width", type=int, help="and width (default: the size it was trained at)")
+
+
 def size_overrides(args: argparse.Namespace) -> dict[str, int]:
     """``--data.height``/``--data.width``, as ``dipe predict`` takes them: the estimator's overrides."""
     return {k: v for k, v in (("data.height", args.height), ("data.width", args.width)) if v is not None}
@@ -68,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path)
     p.add_argument("--data", type=Path, default=SAMPLE)
-    p.add_argument("--data.height", dest="height", type=int, help="the network's input height at inference")
-    p.add_argument("--data.width", dest="width", type=int, help="and width (default: the size it was trained at)")
+    add_size_arguments(p)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "kitti07" / "depth_raw")
     p.add_argument("--video", type=Path, help="also write the sample's frames as this mp4 (+ calib.txt)")
     args = p.parse_args(argv)

@@ -27,7 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from video_depth_raw import size_overrides  # noqa: E402
+from video_depth_raw import add_size_arguments, size_overrides  # noqa: E402
 
 SAMPLE = ROOT.parent / "shared" / "data" / "kitti_odom_sample"
 TAIL = range(144, 160)  # the held-out tail; tracks start at 144-154
@@ -38,8 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path, action="append", required=True, help="repeatable")
     p.add_argument("--data", type=Path, default=SAMPLE)
-    p.add_argument("--data.height", dest="height", type=int, help="the network's input height at inference")
-    p.add_argument("--data.width", dest="width", type=int, help="and width (default: the size it was trained at)")
+    add_size_arguments(p)
     p.add_argument("--out", type=Path, help="write depth_tail.json here")
     p.add_argument("--untrained", action="store_true",
                    help="also score the first checkpoint's network with its parameters reset (seed 0)")
