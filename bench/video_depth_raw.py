@@ -13,6 +13,12 @@ near from far. On this sample (trucks alongside) it beats the row prior. Its fig
 ``OUT/constant.json``. With
 ``--video OUT.mp4`` the script also writes the sample's 40 frames as an mp4 with its calib.txt beside it,
 for ``dipe check``.
+
+Given ``--checkpoint`` more than once, the predictor is the models' ensemble
+(:class:`dipe.inference.DepthEnsemble`): what their seeds share, without what they disagree on. ``--grey``
+feeds the network the frames in grey (luma, repeated to three channels), as a model fitted on a grey clip
+such as KITTI 07's camera 0 saw them in training. ``--post-process`` averages each prediction with that of the
+flipped image.
 """
 
 from __future__ import annotations
@@ -70,9 +76,27 @@ def size_overrides(args: argparse.Namespace) -> dict[str, int]:
     return {k: v for k, v in (("data.height", args.height), ("data.width", args.width)) if v is not None}
 
 
+LUMA = (0.299, 0.587, 0.114)  # ITU-R BT.601, what PIL's and OpenCV's RGB-to-grey use
+
+
+def grey_input(predict_batch):
+    """``predict_batch`` fed ``[B, 3, H, W]`` RGB as its luma, repeated to three channels."""
+    import torch
+
+    weights = torch.tensor(LUMA).view(1, 3, 1, 1)
+
+    def of_grey(images):
+        return predict_batch((images * weights).sum(dim=1, keepdim=True).expand(-1, 3, -1, -1))
+    return of_grey
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", type=Path)
+    p.add_argument("--checkpoint", type=Path, action="append",
+                   help="repeatable: several checkpoints are scored as their ensemble")
+    p.add_argument("--grey", action="store_true", help="predict from the frames in grey, repeated to RGB")
+    p.add_argument("--post-process", action="store_true",
+                   help="average with the flipped image's prediction, as dipe evaluate depth --post-process")
     p.add_argument("--data", type=Path, default=SAMPLE)
     add_size_arguments(p)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "kitti07" / "depth_raw")
@@ -89,12 +113,15 @@ def main(argv: list[str] | None = None) -> int:
     from dipe.data.splits import SplitEntry, write_split
     from dipe.evaluation.depth import DEPTH_METRICS, DepthOptions, evaluate_depth
     from dipe.evaluation.row_prior import row_depth_prior
-    from dipe.inference import DepthEstimator
+    from dipe.inference import DepthEnsemble, DepthEstimator
 
     try:
-        estimator = DepthEstimator.from_checkpoint(args.checkpoint, device="cpu", overrides=size_overrides(args))
-    except ValueError as e:  # a size the encoder cannot take: one line, no traceback
+        members = [DepthEstimator.from_checkpoint(c, device="cpu", overrides=size_overrides(args))
+                   for c in args.checkpoint]
+        estimator = members[0] if len(members) == 1 else DepthEnsemble(members)
+    except ValueError as e:  # a size the encoder cannot take, members of two sizes: one line, no traceback
         p.error(str(e))
+    predict = grey_input(estimator.predict_batch) if args.grey else estimator.predict_batch
     with tempfile.TemporaryDirectory() as tmp:
         def dataset(frames: list[int], name: str) -> KittiRawDataset:
             split = Path(tmp) / f"{name}.txt"
@@ -107,11 +134,12 @@ def main(argv: list[str] | None = None) -> int:
         prior_set = dataset(PRIOR_FRAMES, "prior")
         prior = row_depth_prior(prior_set[i].depth for i in range(len(prior_set)))
         options = DepthOptions(
+            post_process=args.post_process,
             ground_truth="KITTI raw sample Velodyne scans of frames 21-39 in camera 2, published pixel convention; "
             "row prior from the scans of frames 0-18"
         )
         eval_set = dataset(EVAL_FRAMES, "eval")
-        report = evaluate_depth(estimator.predict_batch, eval_set, options, reference_prior=prior, out_dir=args.out)
+        report = evaluate_depth(predict, eval_set, options, reference_prior=prior, out_dir=args.out)
         constant = evaluate_depth(lambda images: torch.ones_like(images[:, :1]), eval_set, options)
     print(report.markdown().rstrip("\n"))
     print("| reference: one depth for every pixel | " + " | ".join(f"{constant.metrics[k]:.3f}" for k in DEPTH_METRICS)

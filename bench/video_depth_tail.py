@@ -13,7 +13,8 @@ Scored frames: 144-154 (tracked to 149-159), in the tail that ``dipe fit`` holds
 it. Each predictor's depth is median-scaled per image at the points. AbsRel, RMSE log and delta < 1.25
 are taken over the points of all scored frames. References: one depth for every pixel, the row prior
 (mean triangulated depth per image row, from the same kind of points on training frames 0-137) and, with
-``--untrained``, the network before training.
+``--untrained``, the network before training. With ``--ensemble``, the checkpoints' ensemble
+(:class:`dipe.inference.DepthEnsemble`) is scored beside them.
 """
 
 from __future__ import annotations
@@ -42,13 +43,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help="write depth_tail.json here")
     p.add_argument("--untrained", action="store_true",
                    help="also score the first checkpoint's network with its parameters reset (seed 0)")
+    p.add_argument("--ensemble", action="store_true", help="also score the checkpoints' ensemble")
     args = p.parse_args(argv)
 
     import torch
 
     from dipe.data.calib import projection_matrix, read_kitti_calib, read_poses
     from dipe.evaluation.triangulated_depth import held_out_depth
-    from dipe.inference import DepthEstimator
+    from dipe.inference import DepthEnsemble, DepthEstimator
     from dipe.two_view import read_grey
 
     seq = args.data / "sequences" / "07"
@@ -60,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         estimators = {str(c): DepthEstimator.from_checkpoint(c, device="cpu", overrides=size) for c in args.checkpoint}
     except ValueError as e:  # a size the encoder cannot take: one line, no traceback
         p.error(str(e))
+    if args.ensemble:
+        estimators["ensemble"] = DepthEnsemble(list(estimators.values()))
     if args.untrained:
         torch.manual_seed(0)
         untrained = DepthEstimator.from_checkpoint(args.checkpoint[0], device="cpu", overrides=size)

@@ -110,3 +110,15 @@ def test_ab_step_setting_a_batch_builds_that_batch():
     assert ab_step.parse_setup("batch=2") == {"batch": 2}
     assert len(train_step.in_process_case(args, **ab_step.parse_setup("batch=2"))["batch"]) == 2
     assert len(train_step.in_process_case(args)["batch"]) == 3
+
+
+def test_the_raw_bench_feeds_grey_as_luma_in_three_equal_channels():
+    bench = _load("video_depth_raw")
+    seen = []
+    predict = bench.grey_input(lambda images: seen.append(images) or images[:, :1])
+    rgb = torch.zeros(1, 3, 1, 3)
+    rgb[0, 0, 0, 0] = rgb[0, 1, 0, 1] = rgb[0, 2, 0, 2] = 1.0  # pure red, green, blue pixels
+    predict(rgb)
+    assert seen[0].shape == (1, 3, 1, 3)
+    for channel in range(3):
+        torch.testing.assert_close(seen[0][0, channel, 0], torch.tensor([0.299, 0.587, 0.114]))
