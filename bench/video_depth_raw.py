@@ -76,12 +76,11 @@ def size_overrides(args: argparse.Namespace) -> dict[str, int]:
     return {k: v for k, v in (("data.height", args.height), ("data.width", args.width)) if v is not None}
 
 
-LUMA = (0.299, 0.587, 0.114)  # ITU-R BT.601, what PIL's and OpenCV's RGB-to-grey use
-
-
 def grey_input(predict_batch):
     """``predict_batch`` fed ``[B, 3, H, W]`` RGB as its luma, repeated to three channels."""
     import torch
+
+    from dipe.two_view import LUMA
 
     weights = torch.tensor(LUMA).view(1, 3, 1, 1)
 

@@ -30,6 +30,7 @@ import numpy as np
 
 __all__ = [
     "INSTALL_HINT",
+    "LUMA",
     "K_pixels_from_norm",
     "PairGeometry",
     "SparseDepth",
@@ -48,6 +49,7 @@ __all__ = [
 ]
 
 INSTALL_HINT = "pip install opencv-python-headless"
+LUMA = (0.299, 0.587, 0.114)  # RGB -> grey weights (ITU-R BT.601), as PIL and OpenCV convert
 ESTIMATORS = ("magsac", "ransac")
 
 
@@ -176,7 +178,7 @@ def to_grey_uint8(image: np.ndarray) -> np.ndarray:
         if a.shape[-1] == 1:
             a = a[..., 0]
         else:
-            a = np.round(a[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
+            a = np.round(a[..., :3].astype(np.float32) @ np.array(LUMA, np.float32))
             a = a.clip(0, 255).astype(np.uint8)
     if a.ndim != 2:
         raise ValueError(f"expected a greyscale or colour image, got shape {np.asarray(image).shape}")

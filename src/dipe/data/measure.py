@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dipe.two_view import LUMA
+
 __all__ = [
     "DUPLICATE_DIFF",
     "EXPOSURE_JUMP",
@@ -52,7 +54,7 @@ def small_grey(rgb: np.ndarray, width: int = WORK_WIDTH) -> np.ndarray:
 
     rgb = np.asarray(rgb)
     if rgb.ndim == 3:
-        rgb = rgb[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+        rgb = rgb[..., :3].astype(np.float32) @ np.array(LUMA, dtype=np.float32)
     grey = rgb.astype(np.float32)
     H, W = grey.shape
     width = min(width, W)

@@ -46,8 +46,9 @@ class DepthEnsemble:
                 raise ValueError("a member returned depth that is not positive and finite")
             log = depth.log()
             logs.append(log - log.flatten(1).median(dim=1).values.view(-1, 1, 1, 1))
-        if len({tuple(x.shape) for x in logs}) != 1:
-            raise ValueError(f"members returned depths of different shapes: {sorted({tuple(x.shape) for x in logs})}")
+        shapes = sorted({tuple(x.shape) for x in logs})
+        if len(shapes) != 1:
+            raise ValueError(f"members returned depths of different shapes: {shapes}")
         return torch.stack(logs).mean(dim=0).exp()
 
     def predict(self, image: Any, batch_size: int = 8) -> DepthPrediction | list[DepthPrediction]:
