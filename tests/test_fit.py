@@ -56,6 +56,25 @@ def _small_kitti_clip(root, folder, n: int = 30):
     return clip, folder / "k07_poses.txt"
 
 
+def test_a_bad_pose_file_is_refused_before_training(shared, tmp_path, capsys):
+    """A pose file is read before the clip is decoded, and its length checked against the decoded clip before
+    the first step, so a wrong file costs seconds, not a fit."""
+    clip, poses = _small_kitti_clip(shared("kitti_odom_sample"), tmp_path / "clip", n=12)
+    lines = poses.read_text().splitlines()
+    nan = tmp_path / "nan.txt"
+    nan.write_text("\n".join(["nan" + lines[0][lines[0].index(" "):]] + lines[1:]) + "\n")
+    short = tmp_path / "short.txt"
+    short.write_text("\n".join(lines[:5]) + "\n")
+    common = ["--steps", "1", "--height", "64", "--width", "192", "--model.pretrained", "scratch",
+              "--data.options.cache", str(tmp_path / "cache"), "--data.options.val_fraction", "0.25"]
+    assert main(["fit", str(clip), "--poses", str(nan), "--out", str(tmp_path / "a")] + common) == 2
+    assert f"{nan}: poses contain NaN or inf" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()  # not even the check ran
+    assert main(["fit", str(clip), "--poses", str(short), "--out", str(tmp_path / "b")] + common) == 2
+    assert f"{short}: 5 poses for the 12 frames of the clip" in capsys.readouterr().err
+    assert (tmp_path / "b" / "check").is_dir() and not (tmp_path / "b" / "train").exists()
+
+
 @pytest.mark.slow
 def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report(shared, tmp_path, capsys):
     clip, poses = _small_kitti_clip(shared("kitti_odom_sample"), tmp_path / "clip")

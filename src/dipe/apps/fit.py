@@ -133,8 +133,17 @@ def _whole_clip(options: FitOptions, config):
     return VideoDataset(options.clip, "all", offsets=(0,), height=config.data.height, width=config.data.width, **opts)
 
 
-def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path, printer: Printer):
-    from dipe.data.calib import read_poses
+def _check_pose_count(options: FitOptions, config, poses: np.ndarray) -> None:
+    """Too few poses for the clip is an error before training, not after it: the check has decoded the
+    clip, so its frame count is the cache's manifest."""
+    from dipe.data.video import decode_video
+
+    decoded = decode_video(options.clip, config.data.options.get("cache"), config.data.options.get("stride", 1))
+    if len(poses) <= decoded.indices[-1]:
+        raise ValueError(f"{options.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of the clip")
+
+
+def _evaluate_pose(checkpoint: Path, poses: np.ndarray, config, ds, out: Path, printer: Printer):
     from dipe.data.folder import image_size
     from dipe.data.frames import TargetFrames
     from dipe.evaluation.pose import depth_of_frames, evaluate_pose
@@ -142,9 +151,6 @@ def _evaluate_pose(checkpoint: Path, options: FitOptions, config, ds, out: Path,
     from dipe.inference import DepthEstimator, PoseEstimator, lengths_from_depth, needs_two_view
 
     seq, decoded = ds.sequences[0], ds.videos[0]
-    poses = read_poses(options.poses)
-    if len(poses) <= decoded.indices[-1]:
-        raise ValueError(f"{options.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of the clip")
     gt = poses[decoded.indices]
     printer("fit: two-view geometry of the clip (the classical reference)")
     pairs = two_view_pairs(seq.frames, K_pixels_from_norm(seq.K_norm, *image_size(seq.frames[0])), printer=printer)
@@ -252,11 +258,11 @@ def _write_report(options: FitOptions, check, result: FitResult, rows, predict, 
 def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     """Check, fit, evaluate, predict and report (see the module docstring)."""
     from dipe.apps.check import run_check
+    from dipe.data.calib import read_poses
     from dipe.training.run import train
 
     out = Path(options.out)
-    if options.poses is not None and not Path(options.poses).is_file():
-        raise FileNotFoundError(f"pose file not found: {options.poses}")
+    poses = read_poses(options.poses) if options.poses is not None else None  # a bad file fails before decoding
     config = fit_config(options)  # a bad option fails here, before the check's decoding
     printer(f"fit: checking {options.clip}")
     check, _ = run_check(options.clip, out / "check", config.data.dataset, tuple(config.data.offsets),
@@ -265,6 +271,8 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     if not check.ok:
         reason = next((f.message for f in check.findings if f.level == "error"), check.verdict_text())
         return FitResult(False, reason)
+    if poses is not None:
+        _check_pose_count(options, config, poses)
     t0 = time.perf_counter()
     trained = train(config, printer=printer)
     result = FitResult(True, checkpoint=trained.last_checkpoint, train_wall_s=time.perf_counter() - t0,
@@ -272,8 +280,7 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     rows: list[dict] = []
     clip = _whole_clip(options, config)
     if options.poses is not None:
-        report, rows, gt, ranges = _evaluate_pose(trained.last_checkpoint, options, config, clip, out / "pose",
-                                                  printer)
+        report, rows, gt, ranges = _evaluate_pose(trained.last_checkpoint, poses, config, clip, out / "pose", printer)
         result.pose = {"rows": rows, "two_view": report.two_view}
         for r in rows:
             printer("fit: " + r["frames"] + ": " + ", ".join(f"{k} {_cell(v)}" for k, v in r.items() if k != "frames"))
