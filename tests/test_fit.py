@@ -33,6 +33,16 @@ def test_a_negative_or_nan_sparse_depth_weight_is_refused_before_anything_runs(t
     assert not (tmp_path / "fit").exists()
 
 
+def test_a_bad_start_is_refused_before_the_clip_is_read(tmp_path, capsys):
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"not a checkpoint")
+    out = tmp_path / "fit"
+    assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(out), "--init", str(junk)]) == 2
+    err = capsys.readouterr().err
+    assert f"model.init_from: {junk}: not a readable checkpoint" in err and "video not found" not in err
+    assert not out.exists()
+
+
 def _small_kitti_clip(root, folder, n: int = 30):
     from PIL import Image
 

@@ -259,11 +259,14 @@ def run_fit(options: FitOptions, printer: Printer = print) -> FitResult:
     """Check, fit, evaluate, predict and report (see the module docstring)."""
     from dipe.apps.check import run_check
     from dipe.data.calib import read_poses
+    from dipe.training.init_from import check_init_checkpoint
     from dipe.training.run import train
 
     out = Path(options.out)
     poses = read_poses(options.poses) if options.poses is not None else None  # a bad file fails before decoding
     config = fit_config(options)  # a bad option fails here, before the check's decoding
+    if config.model.init_from:  # so does a bad or mismatched start (training reads it again, cheaply)
+        check_init_checkpoint(config)
     printer(f"fit: checking {options.clip}")
     check, _ = run_check(options.clip, out / "check", config.data.dataset, tuple(config.data.offsets),
                          config.data.options)
