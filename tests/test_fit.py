@@ -83,6 +83,9 @@ def test_a_bad_pose_file_is_refused_before_training(shared, tmp_path, capsys):
     assert main(["fit", str(clip), "--poses", str(short), "--out", str(tmp_path / "b")] + common) == 2
     assert f"{short}: 5 poses for the 12 frames of the clip" in capsys.readouterr().err
     assert (tmp_path / "b" / "check").is_dir() and not (tmp_path / "b" / "train").exists()
+    # a folder holding the clip counts the frames of its (first) video, as its evaluation does
+    assert main(["fit", str(clip.parent), "--poses", str(short), "--out", str(tmp_path / "c")] + common) == 2
+    assert f"{short}: 5 poses for the 12 frames of the clip" in capsys.readouterr().err
 
 
 @pytest.mark.slow
