@@ -301,6 +301,30 @@ def test_evaluate_pose_video_needs_poses(tmp_path, clip, checkpoint, capsys):
     assert "--poses FILE" in capsys.readouterr().err
 
 
+def test_evaluate_pose_video_refuses_bad_poses_before_decoding(tmp_path, clip, monkeypatch, capsys):
+    """A NaN pose file, or a folder of several videos, is refused before the checkpoint and the decoding."""
+    import dipe.data.video
+    import dipe.inference
+
+    def not_reached(*args, **kwargs):
+        raise AssertionError("loaded or decoded before the pose file was checked")
+
+    monkeypatch.setattr(dipe.data.video, "VideoDataset", not_reached)
+    monkeypatch.setattr(dipe.inference.PoseEstimator, "from_checkpoint", classmethod(not_reached))
+    poses = tmp_path / "poses.txt"
+    poses.write_text("1 0 0 0 0 1 0 0 0 0 1 0\nnan 0 0 0 0 1 0 0 0 0 1 0\n")
+    args = ["evaluate", "pose", "--checkpoint", "c.ckpt", "--poses", str(poses), "--out", str(tmp_path / "e"),
+            "--cache", str(tmp_path / "c")]
+    assert main([*args, "--data", str(clip)]) == 2
+    assert f"{poses}: poses contain NaN or inf" in capsys.readouterr().err
+    poses.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    write_video(tmp_path / "videos" / "a.mp4", moving_frames(4))
+    write_video(tmp_path / "videos" / "b.mp4", moving_frames(4))
+    assert main([*args, "--dataset", "video", "--data", str(tmp_path / "videos")]) == 2
+    assert "holds 2: give one file" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists() and not (tmp_path / "c").exists()
+
+
 def test_reference_constant_velocity_is_exact_on_straight_driving():
     from dipe.evaluation.pose import reference_snippet_ates
 

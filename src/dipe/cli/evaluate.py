@@ -286,7 +286,7 @@ def _depth(args: argparse.Namespace) -> int:
 
 def _pose(args: argparse.Namespace) -> int:
     from dipe.data.frames import TargetFrames
-    from dipe.data.video import is_video
+    from dipe.data.video import is_video, video_files
     from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
     from dipe.inference import DepthEstimator, PoseEstimator, check_inference_overrides, lengths_from_depth
 
@@ -296,17 +296,20 @@ def _pose(args: argparse.Namespace) -> int:
             raise ValueError("--dataset is required unless --data is a video file (kitti_odom, synth or video)")
         args.dataset = "video"
     if args.dataset == "video":
+        from dipe.data.calib import read_poses
+
         if args.poses is None:
             raise ValueError(f"--poses FILE (KITTI format, one pose per frame) is needed to evaluate {args.data}")
-        if not args.poses.is_file():
-            raise FileNotFoundError(f"pose file not found: {args.poses}")
+        poses = read_poses(args.poses)  # a missing, malformed or NaN file fails before the decoding
+        videos = video_files(args.data)
+        if len(videos) > 1:  # before decoding them all
+            raise ValueError(f"--poses describe one video; {args.data} holds {len(videos)}: give one file")
     elif args.sequence is None:
         raise ValueError(f"--sequence is required for --dataset {args.dataset}")
     estimator = PoseEstimator.from_checkpoint(args.checkpoint, device=args.device, overrides=overrides)
     check_pose_mode(estimator.pose_mode, estimator.num_frames, args.pose_mode)
     height, width = getattr(estimator, "height", None), getattr(estimator, "width", None)
     if args.dataset == "video":
-        from dipe.data.calib import read_poses
         from dipe.data.video import VideoDataset
 
         # The pose evaluation reads no intrinsics: a placeholder (normalised, centred) satisfies the dataset.
@@ -314,10 +317,7 @@ def _pose(args: argparse.Namespace) -> int:
             args.data, "all", offsets=(0,), height=height, width=width, stride=args.stride, cache=args.cache,
             intrinsics=(1.0, 1.0, 0.5, 0.5),
         )
-        if len(dataset.videos) != 1:
-            raise ValueError(f"--poses describe one video; {args.data} holds {len(dataset.videos)}: give one file")
         decoded = dataset.videos[0]
-        poses = read_poses(args.poses)
         if len(poses) <= decoded.indices[-1]:
             raise ValueError(
                 f"{args.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of {args.data}"
