@@ -90,6 +90,24 @@ def test_pred_disps_wrong_count_or_shape_says_expected_and_got(tmp_path, folder_
     assert not (tmp_path / "o" / "metrics.json").exists()
 
 
+def test_pred_disps_with_nan_fail_by_file_and_map_before_the_dataset_is_read(tmp_path, folder_data, monkeypatch,
+                                                                            capsys):
+    import dipe.data.folder
+
+    def not_reached(*args, **kwargs):
+        raise AssertionError("the dataset was read before the disparities were checked")
+
+    monkeypatch.setattr(dipe.data.folder, "FolderDataset", not_reached)
+    disps = np.full((5, 64, 96), 0.1, np.float32)
+    disps[3, 10, 20] = np.nan
+    bad = tmp_path / "nan.npy"
+    np.save(bad, disps)
+    assert main(["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
+                 "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
+    assert f"{bad}: disparity map 3 contains NaN or inf" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 class _Gradient:
     """Depth growing to the right and down: a one-pixel shift of the ground truth changes the metrics."""
 

@@ -176,6 +176,10 @@ def _load_pred_disps(path: Path):
         raise ValueError(f"{path}: not a .npy array of disparities ({exc})") from None
     if not isinstance(disps, np.ndarray) or disps.ndim != 3:
         raise ValueError(f"{path}: expected disparities [N, H, W], got shape {getattr(disps, 'shape', None)}")
+    floating = np.issubdtype(disps.dtype, np.floating)  # other dtypes: the evaluation's own check names them
+    for i in range(len(disps) if floating else 0):  # map by map (memory-mapped), before any ground truth is read
+        if not np.all(np.isfinite(disps[i])):
+            raise ValueError(f"{path}: disparity map {i} contains NaN or inf")
     return disps
 
 
