@@ -108,6 +108,25 @@ def test_pred_disps_with_nan_fail_by_file_and_map_before_the_dataset_is_read(tmp
     assert not (tmp_path / "o").exists()
 
 
+def test_save_pred_disps_to_a_folder_fails_before_the_evaluation(tmp_path, folder_data, monkeypatch, capsys):
+    """The disparities are written after the evaluation: a name that cannot be a file is refused first."""
+    import dipe.evaluation.depth
+
+    def not_reached(*args, **kwargs):
+        raise AssertionError("evaluated before --save-pred-disps was checked")
+
+    monkeypatch.setattr(dipe.evaluation.depth, "evaluate_depth", not_reached)
+    monkeypatch.setattr(dipe.inference.DepthEstimator, "from_checkpoint", classmethod(not_reached))
+    (tmp_path / "a_file").write_text("")
+    base = ["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
+            "--checkpoint", "c.ckpt", "--out", str(tmp_path / "o"), "--save-pred-disps"]
+    assert main([*base, str(tmp_path)]) == 2
+    assert f"--save-pred-disps must be a file name, got the folder {tmp_path}" in capsys.readouterr().err
+    assert main([*base, str(tmp_path / "a_file" / "d.npy")]) == 2
+    assert f"{tmp_path / 'a_file'} is not a folder" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 class _Gradient:
     """Depth growing to the right and down: a one-pixel shift of the ground truth changes the metrics."""
 

@@ -204,6 +204,11 @@ def _depth(args: argparse.Namespace) -> int:
     overrides = check_inference_overrides(overrides_of(args))
     if args.out.exists() and not args.out.is_dir():
         raise NotADirectoryError(f"--out must be a folder: {args.out}")
+    if args.save_pred_disps is not None:  # the file is written last: a bad name must fail before the evaluation
+        if args.save_pred_disps.is_dir():
+            raise ValueError(f"--save-pred-disps must be a file name, got the folder {args.save_pred_disps}")
+        if args.save_pred_disps.parent.exists() and not args.save_pred_disps.parent.is_dir():
+            raise NotADirectoryError(f"--save-pred-disps: {args.save_pred_disps.parent} is not a folder")
     if (args.checkpoint is None) == (args.pred_disps is None):
         raise ValueError("give --checkpoint (a network to run) or --pred-disps (saved predictions), one of them")
     if overrides and args.pred_disps is not None:
