@@ -404,6 +404,27 @@ def test_bad_steps_or_minutes_are_one_line_before_any_work(tmp_path, capsys, arg
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--optim.lr", "abc"], "config key 'optim.lr': expected a number, got 'abc'"),
+        (["--optim.nokey", "1"], "unknown config key 'optim.nokey'"),
+        (["--data.height", "63"], "config key 'data.height': 63 must be a multiple of 32"),
+    ],
+)
+def test_bad_override_is_one_line_before_the_benchmark_is_generated(tmp_path, monkeypatch, capsys, args, message):
+    import dipe.apps.demo as demo
+
+    def not_reached(*a, **k):
+        raise AssertionError("the benchmark was prepared before the overrides were checked")
+
+    monkeypatch.setattr(demo, "prepare_data", not_reached)
+    out = tmp_path / "out"
+    assert main(["demo", "--preset", "tiny", *args, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_cli_passes_steps_and_the_optional_cap(monkeypatch, tmp_path, capsys):
     import dipe.apps.demo as demo
 

@@ -51,7 +51,7 @@ from dipe.apps.pipeline.diagnostics import (
     removal_summary,
 )
 from dipe.apps.pipeline.evaluate import RunEvaluation, evaluate_run
-from dipe.apps.pipeline.presets import demo_config
+from dipe.apps.pipeline.presets import TRAINING_PRESETS, demo_config
 from dipe.apps.pipeline.train import TrainingOutcome, train_stage
 from dipe.evaluation.report import write_json
 from dipe.system import describe_machine
@@ -144,6 +144,13 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     cap_s = check_cap(options.minutes)
     steps = -1 if options.steps is None else check_steps(options.steps)
     device = resolve_device(options.device)
+    if options.overrides and options.preset in TRAINING_PRESETS:
+        from dipe.config import load_config
+
+        # a bad key or value is one error now, before the benchmark is generated (the network's size,
+        # which the benchmark decides, joins them after it)
+        load_config(TRAINING_PRESETS[options.preset], {**({"trainer.max_steps": steps} if steps > 0 else {}),
+                                                       **options.overrides})
     out = check_writable_folder(options.out)
     explicit = options.data is not None
     data_dir = options.data if explicit else out / "data"
