@@ -90,21 +90,20 @@ def test_pred_disps_wrong_count_or_shape_says_expected_and_got(tmp_path, folder_
     assert not (tmp_path / "o" / "metrics.json").exists()
 
 
-def test_pred_disps_with_nan_fail_by_file_and_map_before_the_dataset_is_read(tmp_path, folder_data, monkeypatch,
-                                                                            capsys):
-    import dipe.data.folder
+def test_pred_disps_with_nan_fail_by_map_before_any_image_is_scored(tmp_path, folder_data, monkeypatch, capsys):
+    import dipe.evaluation.depth
 
     def not_reached(*args, **kwargs):
-        raise AssertionError("the dataset was read before the disparities were checked")
+        raise AssertionError("an image was scored before the disparities were checked")
 
-    monkeypatch.setattr(dipe.data.folder, "FolderDataset", not_reached)
+    monkeypatch.setattr(dipe.evaluation.depth, "evaluate_image", not_reached)
     disps = np.full((5, 64, 96), 0.1, np.float32)
     disps[3, 10, 20] = np.nan
     bad = tmp_path / "nan.npy"
     np.save(bad, disps)
     assert main(["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
                  "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
-    assert f"{bad}: disparity map 3 contains NaN or inf" in capsys.readouterr().err
+    assert "predicted disparities: map 3 contains NaN or inf" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 
@@ -121,9 +120,10 @@ def test_save_pred_disps_to_a_folder_fails_before_the_evaluation(tmp_path, folde
     base = ["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
             "--checkpoint", "c.ckpt", "--out", str(tmp_path / "o"), "--save-pred-disps"]
     assert main([*base, str(tmp_path)]) == 2
-    assert f"--save-pred-disps must be a file name, got the folder {tmp_path}" in capsys.readouterr().err
-    assert main([*base, str(tmp_path / "a_file" / "d.npy")]) == 2
-    assert f"{tmp_path / 'a_file'} is not a folder" in capsys.readouterr().err
+    assert f"--save-pred-disps must name a file in a folder, got {tmp_path}\n" in capsys.readouterr().err
+    under_a_file = tmp_path / "a_file" / "d.npy"
+    assert main([*base, str(under_a_file)]) == 2
+    assert f"--save-pred-disps must name a file in a folder, got {under_a_file}" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

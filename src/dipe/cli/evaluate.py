@@ -176,10 +176,6 @@ def _load_pred_disps(path: Path):
         raise ValueError(f"{path}: not a .npy array of disparities ({exc})") from None
     if not isinstance(disps, np.ndarray) or disps.ndim != 3:
         raise ValueError(f"{path}: expected disparities [N, H, W], got shape {getattr(disps, 'shape', None)}")
-    floating = np.issubdtype(disps.dtype, np.floating)  # other dtypes: the evaluation's own check names them
-    for i in range(len(disps) if floating else 0):  # map by map (memory-mapped), before any ground truth is read
-        if not np.all(np.isfinite(disps[i])):
-            raise ValueError(f"{path}: disparity map {i} contains NaN or inf")
     return disps
 
 
@@ -204,11 +200,8 @@ def _depth(args: argparse.Namespace) -> int:
     overrides = check_inference_overrides(overrides_of(args))
     if args.out.exists() and not args.out.is_dir():
         raise NotADirectoryError(f"--out must be a folder: {args.out}")
-    if args.save_pred_disps is not None:  # the file is written last: a bad name must fail before the evaluation
-        if args.save_pred_disps.is_dir():
-            raise ValueError(f"--save-pred-disps must be a file name, got the folder {args.save_pred_disps}")
-        if args.save_pred_disps.parent.exists() and not args.save_pred_disps.parent.is_dir():
-            raise NotADirectoryError(f"--save-pred-disps: {args.save_pred_disps.parent} is not a folder")
+    if (save := args.save_pred_disps) and (save.is_dir() or (save.parent.exists() and not save.parent.is_dir())):
+        raise ValueError(f"--save-pred-disps must name a file in a folder, got {save}")  # written after the evaluation
     if (args.checkpoint is None) == (args.pred_disps is None):
         raise ValueError("give --checkpoint (a network to run) or --pred-disps (saved predictions), one of them")
     if overrides and args.pred_disps is not None:
@@ -294,6 +287,7 @@ def _depth(args: argparse.Namespace) -> int:
 
 
 def _pose(args: argparse.Namespace) -> int:
+    from dipe.data.calib import read_poses
     from dipe.data.frames import TargetFrames
     from dipe.data.video import is_video, video_files
     from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
@@ -305,13 +299,10 @@ def _pose(args: argparse.Namespace) -> int:
             raise ValueError("--dataset is required unless --data is a video file (kitti_odom, synth or video)")
         args.dataset = "video"
     if args.dataset == "video":
-        from dipe.data.calib import read_poses
-
         if args.poses is None:
             raise ValueError(f"--poses FILE (KITTI format, one pose per frame) is needed to evaluate {args.data}")
         poses = read_poses(args.poses)  # a missing, malformed or NaN file fails before the decoding
-        videos = video_files(args.data)
-        if len(videos) > 1:  # before decoding them all
+        if len(videos := video_files(args.data)) > 1:  # before decoding them all
             raise ValueError(f"--poses describe one video; {args.data} holds {len(videos)}: give one file")
     elif args.sequence is None:
         raise ValueError(f"--sequence is required for --dataset {args.dataset}")

@@ -397,6 +397,9 @@ def _check_pred_disps(pred_disps: np.ndarray, samples: Iterable[Sample], options
         raise ValueError(f"predicted disparities: expected an array [N, H, W], got shape {shape}")
     if not np.issubdtype(pred_disps.dtype, np.floating):
         raise ValueError(f"predicted disparities: expected float values, got dtype {pred_disps.dtype}")
+    for i in range(len(pred_disps)):  # map by map (a memory-mapped file stays on disk), before any ground truth
+        if not np.all(np.isfinite(pred_disps[i])):
+            raise ValueError(f"predicted disparities: map {i} contains NaN or inf")
     try:
         count = len(samples)  # type: ignore[arg-type]
     except TypeError:
