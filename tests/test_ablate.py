@@ -245,6 +245,7 @@ def test_seeds_and_steps_parse():
     (["--seeds", ""], "--seeds names no seed"),
     (["--seeds", "0,0"], "names a seed twice"),
     (["--seeds", "0,one"], "'one' is not an integer seed"),
+    (["--eval-max-images", "-2"], "--eval-max-images must be 0 (every test frame) or a positive count, got -2"),
 ])
 def test_cli_bad_steps_and_seeds_are_one_error_before_work(tmp_path, capsys, argv, message):
     out = tmp_path / "ab"

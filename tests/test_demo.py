@@ -394,6 +394,7 @@ def test_help_documents_steps_and_minutes(capsys):
         (["--minutes", "-1"], "--minutes must be a positive number of minutes, got -1.0"),
         (["--minutes", "nan"], "--minutes must be a positive number of minutes, got nan"),
         (["--minutes", "inf"], "--minutes must be a positive number of minutes, got inf"),
+        (["--eval-max-images", "-1"], "--eval-max-images must be 0 (every test frame) or a positive count, got -1"),
     ],
 )
 def test_bad_steps_or_minutes_are_one_line_before_any_work(tmp_path, capsys, args, message):

@@ -36,7 +36,7 @@ from dipe.apps.pipeline.ablation_report import (
     main_table,
     reading,
 )
-from dipe.apps.pipeline.checks import check_budget, check_steps, check_writable_folder, parse_seeds
+from dipe.apps.pipeline.checks import check_budget, check_max_images, check_steps, check_writable_folder, parse_seeds
 from dipe.apps.pipeline.diagnostics import (
     CORRECT_WITHIN,
     MAX_TARGETS,
@@ -134,6 +134,7 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
 
     check_budget(options.minutes)
     check_steps(options.steps)
+    check_max_images(options.eval_max_images)
     seeds = parse_seeds(options.seeds)
     device = resolve_device(options.device)
     names = parse_variants(options.variants)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dipe.apps.pipeline.checks import check_cap, check_steps, check_writable_folder
+from dipe.apps.pipeline.checks import check_cap, check_max_images, check_steps, check_writable_folder
 from dipe.apps.pipeline.data import prepare_data
 from dipe.apps.pipeline.demo_report import (
     build_report,
@@ -143,6 +143,7 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
 
     cap_s = check_cap(options.minutes)
     steps = -1 if options.steps is None else check_steps(options.steps)
+    check_max_images(options.eval_max_images)
     device = resolve_device(options.device)
     if options.overrides and options.preset in TRAINING_PRESETS:
         from dipe.config import load_config

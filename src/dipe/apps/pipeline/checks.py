@@ -9,7 +9,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["check_budget", "check_cap", "check_steps", "check_writable_folder", "parse_seeds"]
+__all__ = ["check_budget", "check_cap", "check_max_images", "check_steps", "check_writable_folder", "parse_seeds"]
 
 
 def check_budget(minutes: float) -> float:
@@ -39,6 +39,13 @@ def check_steps(steps: int | str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"--steps must be a positive number of optimiser steps, got {steps!r}")
     return value
+
+
+def check_max_images(n: int) -> int:
+    """``--eval-max-images``: 0 (every test frame) or a positive count; a negative one was read as 0."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"--eval-max-images must be 0 (every test frame) or a positive count, got {n!r}")
+    return n
 
 
 def parse_seeds(text: str | Sequence[int]) -> list[int]:
