@@ -8,7 +8,7 @@ import torch
 from conftest import shared_data
 from PIL import Image
 
-from dipe.data.calib import read_poses, write_poses
+from dipe.data.calib import poses_of_frames, read_poses, write_poses
 from dipe.data.kitti_odometry import KittiOdometryDataset, camera_offset
 from dipe.evaluation.pose import evaluate_pose
 
@@ -48,6 +48,14 @@ def test_fixture_greyscale_and_colour(tmp_path):
         camera_offset(np.array([[30, 0, 19.5, 1.8], [0, 30, 7.5, 0], [0, 0, 1, 0.0]]))[0, 3], -0.06
     )
     assert c.poses[0, 0, 3] == pytest.approx(-0.06)
+
+
+def test_poses_of_a_strided_video_and_too_few_lines():
+    poses = np.tile(np.eye(4), (7, 1, 1))
+    poses[:, 0, 3] = np.arange(7)  # pose k sits at x = k
+    assert poses_of_frames(poses, [0, 3, 6], "p.txt", "v.mp4")[:, 0, 3].tolist() == [0, 3, 6]
+    with pytest.raises(ValueError, match=r"^p\.txt: 7 poses for the 8 frames of v\.mp4$"):
+        poses_of_frames(poses, [0, 7], "p.txt", "v.mp4")
 
 
 def test_split_lines_and_missing_frames(tmp_path):

@@ -136,12 +136,12 @@ def _whole_clip(options: FitOptions, config):
 def _check_pose_count(options: FitOptions, config, poses: np.ndarray) -> None:
     """Too few poses for the clip is an error before training, not after it: the check has decoded the
     clip, so its frame count is the cache's manifest. The poses are the first video's, as the evaluation's."""
+    from dipe.data.calib import poses_of_frames
     from dipe.data.video import decode_video, video_files
 
     first = video_files(options.clip)[0]  # the check has found at least one
     decoded = decode_video(first, config.data.options.get("cache"), config.data.options.get("stride", 1))
-    if len(poses) <= decoded.indices[-1]:
-        raise ValueError(f"{options.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of the clip")
+    poses_of_frames(poses, decoded.indices, options.poses, "the clip")
 
 
 def _evaluate_pose(checkpoint: Path, poses: np.ndarray, config, ds, out: Path, printer: Printer):

@@ -287,7 +287,7 @@ def _depth(args: argparse.Namespace) -> int:
 
 
 def _pose(args: argparse.Namespace) -> int:
-    from dipe.data.calib import read_poses
+    from dipe.data.calib import poses_of_frames, read_poses
     from dipe.data.frames import TargetFrames
     from dipe.data.video import is_video, video_files
     from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
@@ -317,12 +317,7 @@ def _pose(args: argparse.Namespace) -> int:
             args.data, "all", offsets=(0,), height=height, width=width, stride=args.stride, cache=args.cache,
             intrinsics=(1.0, 1.0, 0.5, 0.5),
         )
-        decoded = dataset.videos[0]
-        if len(poses) <= decoded.indices[-1]:
-            raise ValueError(
-                f"{args.poses}: {len(poses)} poses for the {decoded.indices[-1] + 1} frames of {args.data}"
-            )
-        gt = poses[decoded.indices]
+        gt = poses_of_frames(poses, dataset.videos[0].indices, args.poses, args.data)
         frames = TargetFrames(dataset)
         images, K_pixels = None, None  # the pose evaluation of a video reads no intrinsics
     elif args.dataset == "kitti_odom":

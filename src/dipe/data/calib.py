@@ -68,6 +68,14 @@ def read_poses(path: str | Path) -> np.ndarray:
     return poses
 
 
+def poses_of_frames(poses: np.ndarray, indices, path: str | Path, clip: str | Path) -> np.ndarray:
+    """The poses of a decoded video's frames ``indices`` (its frame numbers, at its stride); a pose file with
+    too few lines for them is an error naming the file and the clip."""
+    if len(poses) <= indices[-1]:
+        raise ValueError(f"{path}: {len(poses)} poses for the {indices[-1] + 1} frames of {clip}")
+    return poses[indices]
+
+
 def write_poses(path: str | Path, poses: np.ndarray) -> None:
     """Write ``[N, 4, 4]`` (or ``[N, 3, 4]``) camera-to-world poses in KITTI odometry format."""
     poses = np.asarray(poses)

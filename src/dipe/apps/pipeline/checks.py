@@ -42,7 +42,7 @@ def check_steps(steps: int | str) -> int:
 
 
 def check_max_images(n: int) -> int:
-    """``--eval-max-images``: 0 (every test frame) or a positive count; a negative one was read as 0."""
+    """``--eval-max-images``: 0 (every test frame) or a positive count; a negative count is an error, not "all"."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"--eval-max-images must be 0 (every test frame) or a positive count, got {n!r}")
     return n
