@@ -156,3 +156,27 @@ def test_export_at_an_overridden_size_still_matches_pytorch(tmp_path, checkpoint
     assert main([*ckpt, "--out", str(tmp_path / "x.onnx"), "--model.arch", "r50"]) == 2
     assert "'model.arch' cannot be overridden" in capsys.readouterr().err
     assert not (tmp_path / "x.onnx").exists()
+
+
+def test_a_failed_pose_export_leaves_neither_file(tmp_path, checkpoint, monkeypatch):
+    """Both graphs land together or not at all: an old pair stays as it was, and no staging file is left."""
+    import dipe.apps.export as export
+
+    out = tmp_path / "depth.onnx"
+    out.write_bytes(b"old depth")
+    (tmp_path / "depth_pose.onnx").write_bytes(b"old pose")
+
+    class Broken(torch.nn.Module):
+        def __init__(self, pose_net, offsets):
+            super().__init__()
+            self.pose_net = pose_net
+
+        def forward(self, frames):
+            raise RuntimeError("pose graph broke")
+
+    monkeypatch.setattr(export, "PoseGraph", Broken)
+    with pytest.raises(RuntimeError, match="pose graph broke"):
+        export_depth(checkpoint, "onnx", out, pose=True)
+    assert out.read_bytes() == b"old depth"
+    assert (tmp_path / "depth_pose.onnx").read_bytes() == b"old pose"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["depth.onnx", "depth_pose.onnx"]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -218,23 +219,31 @@ def export_depth(
     if not out.parent.is_dir():
         raise FileNotFoundError(f"output folder does not exist: {out.parent}")
     depth_model, pose_model = _parts(checkpoint_or_estimator, pose_estimator, pose, overrides)
-    depth_net = _cpu_copy(depth_model.depth_net)
-    H, W = int(depth_model.height), int(depth_model.width)
-    meta = _metadata("depth", H, W, min_depth=depth_model.min_depth, max_depth=depth_model.max_depth)
-    graph = DepthGraph(depth_net, depth_model.min_depth, depth_model.max_depth)
-    error = _export_one(graph, torch.rand(1, 3, H, W), fmt, out, "images", ["depth", "disparity"], meta)
-    result = ExportResult(depth=out, depth_error=error)
-    if pose_model is not None:
-        pose_out = out.with_name(f"{out.stem}_pose{out.suffix}")
-        offsets = tuple(pose_model.offsets)
-        ph, pw = int(pose_model.height), int(pose_model.width)
-        meta = _metadata(
-            "pose", ph, pw, offsets=list(offsets), pose_mode=getattr(pose_model, "pose_mode", "pairs")
-        )
-        graph = PoseGraph(_cpu_copy(pose_model.pose_net), offsets)
-        example = torch.rand(1, len(offsets), 3, ph, pw)
-        result.pose = pose_out
-        result.pose_error = _export_one(graph, example, fmt, pose_out, "frames", ["T_target_to_source"], meta)
+    pose_out = out.with_name(f"{out.stem}_pose{out.suffix}")
+    # Both graphs are written into a staging folder and renamed into place only when both passed their
+    # check: a failed pose export must not leave a new depth file beside an old (or no) pose file.
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent) as stage:
+        staged = Path(stage)
+        depth_net = _cpu_copy(depth_model.depth_net)
+        H, W = int(depth_model.height), int(depth_model.width)
+        meta = _metadata("depth", H, W, min_depth=depth_model.min_depth, max_depth=depth_model.max_depth)
+        graph = DepthGraph(depth_net, depth_model.min_depth, depth_model.max_depth)
+        error = _export_one(graph, torch.rand(1, 3, H, W), fmt, staged / "depth", "images", ["depth", "disparity"],
+                            meta)
+        result = ExportResult(depth=out, depth_error=error)
+        if pose_model is not None:
+            offsets = tuple(pose_model.offsets)
+            ph, pw = int(pose_model.height), int(pose_model.width)
+            meta = _metadata(
+                "pose", ph, pw, offsets=list(offsets), pose_mode=getattr(pose_model, "pose_mode", "pairs")
+            )
+            graph = PoseGraph(_cpu_copy(pose_model.pose_net), offsets)
+            example = torch.rand(1, len(offsets), 3, ph, pw)
+            result.pose = pose_out
+            result.pose_error = _export_one(graph, example, fmt, staged / "pose", "frames", ["T_target_to_source"],
+                                            meta)
+            os.replace(staged / "pose", pose_out)
+        os.replace(staged / "depth", out)
     return result
 
 
