@@ -287,6 +287,23 @@ def test_missing_input_fails_before_loading(tmp_path, capsys):
         collect_inputs([str(tmp_path / "*.png")])
 
 
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [(["--camera-height", "nan"], "camera height"), (["--camera-height", "-1"], "camera height"),
+     (["--batch-size", "0"], "batch size"), (["--out", "FILE"], "not a folder")],
+)
+def test_bad_options_fail_before_loading(tmp_path, capsys, option, message):
+    """The checkpoint named does not exist: an error about the option, not about it, shows the order."""
+    _image(tmp_path / "a.png", 40, 30)
+    (tmp_path / "FILE").write_text("x")
+    option = [str(tmp_path / "FILE") if o == "FILE" else o for o in option]
+    rc = main(["predict", str(tmp_path / "a.png"), "--checkpoint", str(tmp_path / "none.ckpt"),
+               "--out", str(tmp_path / "o"), *option])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "none.ckpt" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE", "a.png"]
+
+
 def test_outputs_that_would_collide_are_refused(tmp_path):
     for sub in ("a", "b"):
         (tmp_path / sub).mkdir()

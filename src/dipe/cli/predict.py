@@ -76,7 +76,14 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from dipe.apps.predict import K_norm_from_calib, K_norm_from_intrinsics, collect_inputs, frame_size, predict_inputs
+    from dipe.apps.predict import (
+        K_norm_from_calib,
+        K_norm_from_intrinsics,
+        check_predict_options,
+        collect_inputs,
+        frame_size,
+        predict_inputs,
+    )
     from dipe.cli import UserError
     from dipe.inference import check_inference_overrides
 
@@ -89,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     overrides = check_inference_overrides(overrides_of(args))
     if overrides and args.onnx:
         raise UserError(f"--{next(iter(overrides))}: an ONNX graph has a fixed input size; give --checkpoint")
-    items = collect_inputs(args.inputs)  # bad paths fail here, before any model is loaded
+    items = collect_inputs(args.inputs)  # bad paths and options fail here, before any model is loaded
+    check_predict_options(args.batch_size, args.camera_height, args.out)
     K_norm = None
     if args.intrinsics or args.calib:
         size = frame_size(items[0])

@@ -23,7 +23,7 @@ from dipe.apps.predict.inputs import (
 )
 from dipe.apps.predict.pointcloud import depth_to_points, read_ply, write_ply
 from dipe.apps.predict.report import FailedInput, FrameResult, PredictReport, VideoResult
-from dipe.apps.predict.runner import predict_inputs
+from dipe.apps.predict.runner import check_predict_options, predict_inputs
 
 __all__ = [
     "BACKENDS",
@@ -37,6 +37,7 @@ __all__ = [
     "K_norm_from_intrinsics",
     "PredictReport",
     "VideoResult",
+    "check_predict_options",
     "choose_backend",
     "collect_inputs",
     "default_K_norm",

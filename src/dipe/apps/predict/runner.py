@@ -31,7 +31,7 @@ from dipe.data.folder import resize_image
 from dipe.inference import DepthModel, infer_disparities, lengths_from_depth, relative_poses
 from dipe.visual import colorize_disparity
 
-__all__ = ["predict_inputs"]
+__all__ = ["check_predict_options", "predict_inputs"]
 
 
 @dataclass
@@ -256,6 +256,17 @@ class _Runner:
         self.warn(f"{path}: {reason} (skipped)")
 
 
+def check_predict_options(batch_size: int, camera_height: float | None, out: str | os.PathLike) -> None:
+    """The options :func:`predict_inputs` takes, checked on their own so that ``dipe predict`` can refuse a
+    bad one before it loads a model (seconds, or a download)."""
+    if batch_size < 1:
+        raise ValueError(f"batch size must be >= 1, got {batch_size}")
+    if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
+        raise ValueError(f"camera height must be a positive number of metres, got {camera_height}")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise NotADirectoryError(f"output path exists and is not a folder: {out}")
+
+
 def predict_inputs(
     model: DepthModel,
     inputs: Sequence[str | os.PathLike],
@@ -288,15 +299,10 @@ def predict_inputs(
     Returns:
         A :class:`PredictReport`; inputs that could not be read are in ``failed``, not raised.
     """
-    if batch_size < 1:
-        raise ValueError(f"batch size must be >= 1, got {batch_size}")
-    if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
-        raise ValueError(f"camera height must be a positive number of metres, got {camera_height}")
+    check_predict_options(batch_size, camera_height, out)
     K_norm = check_K_norm(K_norm)
     items = collect_inputs(inputs)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"output path exists and is not a folder: {out}")
     out.mkdir(parents=True, exist_ok=True)
     warn = warn or (lambda msg: print(msg, file=sys.stderr))
     if any(i.kind == "video" for i in items) and side_by_side:
