@@ -249,6 +249,16 @@ def test_bad_data_fails_before_anything_is_written(data_root, tmp_path):
         train(load_config(None, tiny_overrides(data_root, tmp_path / "run")), resume="last")
 
 
+def test_a_bad_start_fails_before_the_data_is_read(tmp_path):
+    """``model.init_from`` is checked before the datasets are built (a video is decoded there): with both a
+    missing start and missing data, the error is the start's."""
+    cfg = load_config(None, tiny_overrides(tmp_path / "nowhere", tmp_path / "run",
+                                           **{"model.init_from": str(tmp_path / "start.ckpt")}))
+    with pytest.raises(FileNotFoundError, match=r"model\.init_from: checkpoint not found: .*start\.ckpt"):
+        train(cfg, printer=lambda s: None)
+    assert not (tmp_path / "run").exists()
+
+
 def test_nan_loss_stops_with_the_step_and_keeps_the_last_good_checkpoint(data_root, tmp_path, monkeypatch):
     import dipe.training.module as module_mod
 

@@ -130,6 +130,10 @@ def plan_run(config: RunConfig, resume: str | os.PathLike | None = None) -> RunP
     settings = device_settings(t, accelerator, cuda_capability() if accelerator != "cpu" else None)
     check_devices(accelerator, devices_of(config), t.num_nodes)
     config, notes = prepare_data_config(config)  # a video root picks the video dataset and its frame cache
+    if config.model.init_from and resume_from is None:  # a bad start fails before datasets (video decoding)
+        from dipe.training.init_from import check_init_checkpoint
+
+        check_init_checkpoint(config)
     datasets = build_datasets(config)
     data_check = check_training_data(datasets, config)  # folder and video data: refused when unusable
     size = (config.data.height, config.data.width)
