@@ -113,7 +113,7 @@ def test_cache_reused_and_invalidated(clip, tmp_path):
     write_video(clip, static_frames(12))
     changed = decode_video(clip, cache)
     assert not changed.reused and len(changed.frames) == 12 and changed.folder == first.folder
-    assert sorted(p.name for p in cache.iterdir()) == [first.folder.name]
+    assert sorted(p.name for p in cache.iterdir() if p.suffix != ".lock") == [first.folder.name]
 
 
 def test_a_crash_mid_decode_leaves_no_cache_to_trust(clip, tmp_path, monkeypatch):
@@ -131,9 +131,50 @@ def test_a_crash_mid_decode_leaves_no_cache_to_trust(clip, tmp_path, monkeypatch
     monkeypatch.setattr(video, "iter_video_frames", breaks)
     with pytest.raises(ValueError, match="frame 5"):
         decode_video(clip, cache)
-    assert list(cache.iterdir()) == []  # neither the frames nor the temporary folder
+    assert [p for p in cache.iterdir() if p.suffix != ".lock"] == []  # neither the frames nor the temporary folder
     monkeypatch.setattr(video, "iter_video_frames", real)
     assert not decode_video(clip, cache).reused  # the next run decodes it whole
+
+
+def test_two_decodes_of_one_video_at_once_take_turns(clip, tmp_path, monkeypatch):
+    """A second process asking for a video that the first is decoding waits, then reuses the frames: it used
+    to remove the first's unfinished folder as stale, and the first failed on its next frame."""
+    import threading
+
+    import dipe.data.video as video
+
+    real = video.iter_video_frames
+    first_midway, second_decoding = threading.Event(), threading.Event()
+
+    def frames(path):
+        for i, frame in enumerate(real(path)):
+            if threading.current_thread().name == "second":
+                second_decoding.set()
+            elif i == 5:
+                first_midway.set()
+                second_decoding.wait(timeout=3)  # the second would start here, were it not kept waiting
+            yield frame
+
+    monkeypatch.setattr(video, "iter_video_frames", frames)
+    cache, results, errors = tmp_path / "cache", {}, []
+
+    def decode(name):
+        try:
+            results[name] = decode_video(clip, cache)
+        except Exception as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    first = threading.Thread(target=decode, args=("first",), name="first")
+    first.start()
+    assert first_midway.wait(timeout=30)
+    second = threading.Thread(target=decode, args=("second",), name="second")
+    second.start()
+    first.join(timeout=60)
+    second.join(timeout=60)
+    assert errors == []
+    assert not results["first"].reused and results["second"].reused
+    assert results["second"].folder == results["first"].folder and len(results["second"].frames) == 40
+    assert all(f.is_file() for f in results["second"].frames)
 
 
 # -- intrinsics -------------------------------------------------------------------------------------

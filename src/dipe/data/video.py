@@ -183,10 +183,10 @@ def decode_video(path: str | Path, cache: str | Path | None = None, stride: int 
     """Decode ``path`` at ``stride`` into ``cache`` (PNG frames + manifest), or reuse a valid cache.
 
     The frames are written into a temporary folder beside the final one and renamed only when every frame
-    and the manifest are written, so an interrupted decode is never mistaken for a complete one.
+    and the manifest are written, so an interrupted decode is never mistaken for a complete one. Processes
+    that ask for the same video at once take turns under a lock file in ``cache``; a valid cache is reused
+    without it, so a read-only cache works.
     """
-    from PIL import Image
-
     path = Path(path)
     stride = check_stride(stride)
     info = probe_video(path)
@@ -196,7 +196,23 @@ def decode_video(path: str | Path, cache: str | Path | None = None, stride: int 
     if found is not None:
         return found
     cache.mkdir(parents=True, exist_ok=True)
-    for stale in cache.glob(f".{folder.name}.*.tmp"):  # what an interrupted decode left
+    from filelock import FileLock
+
+    # Processes decoding the same video at once (fits of several seeds) take turns: without the lock the
+    # second removed the first's unfinished folder as stale. The one that waited reuses the finished frames.
+    with FileLock(str(cache / f".{folder.name}.lock")):
+        found = _load_manifest(folder, path, stride) if folder.is_dir() else None
+        if found is not None:
+            return found
+        return _decode_into(path, folder, stride, info)
+
+
+def _decode_into(path: Path, folder: Path, stride: int, info: VideoInfo) -> DecodedVideo:
+    """Decode under the cache's lock: what an interrupted decode left is removed, then the frames are
+    written into a temporary folder that becomes ``folder`` when complete."""
+    from PIL import Image
+
+    for stale in folder.parent.glob(f".{folder.name}.*.tmp"):
         shutil.rmtree(stale, ignore_errors=True)
     print_fp = fingerprint(path)
     with atomic_folder(folder) as tmp:
