@@ -11,8 +11,9 @@ sigmoid output (``min_depth``/``max_depth`` of the run) is inside, so a consumer
 The pose graph takes ``frames [B, F, 3, H, W]`` in the order of the run's offsets and returns
 ``T_target_to_source [B, S, 4, 4]``.
 
-Every export is written to a temporary file, checked against PyTorch on random input (onnxruntime for
-ONNX, a reload for TorchScript; batch 1 and 2 so the dynamic axis is exercised), then renamed.
+Every export is written into a temporary folder beside ``out`` and checked against PyTorch on random input
+(onnxruntime for ONNX, a reload for TorchScript; batch 1 and 2 so the dynamic axis is exercised); the depth
+and pose graphs are renamed into place together, once both pass.
 :class:`dipe.inference.onnx.OnnxDepthEstimator` runs an exported depth graph with onnxruntime behind the
 same ``height``/``width``/``predict_batch`` interface as :class:`dipe.inference.DepthEstimator`.
 """
@@ -31,7 +32,6 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from dipe.atomic import atomic_write
 from dipe.geometry import disp_to_depth
 
 # The runner of an exported graph belongs to the library; re-exported so `dipe.apps.export.OnnxDepthEstimator` works.
@@ -122,7 +122,8 @@ def _export_one(
     output_names: list[str],
     meta: dict[str, Any],
 ) -> float:
-    """Write ``graph`` traced at ``example`` to ``out`` (after checking it) and return its error."""
+    """Write ``graph`` traced at ``example`` to ``out`` and return its error against PyTorch; a graph off by more
+    than the tolerance raises. ``out`` is in :func:`export_depth`'s staging folder, which makes it atomic."""
     graph = graph.eval()
     for p in graph.parameters():
         p.requires_grad_(False)
@@ -167,7 +168,7 @@ def _export_one(
             )
 
     error = float("nan")
-    atomic_write(out, write)
+    write(out)
     return error
 
 
