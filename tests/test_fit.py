@@ -119,3 +119,16 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
     assert (out / "predict" / "k07_trajectory.png").is_file() and (out / "predict" / "k07_poses_two_view.txt").is_file()
     assert list((out / "predict" / "pointcloud").glob("*.ply"))
     assert "pose teacher: two-view geometry decided" in capsys.readouterr().out
+
+
+def test_the_prior_brings_the_step_length_recipe_and_overrides_still_win(tmp_path):
+    from dipe.apps.fit import FitOptions, fit_config
+
+    def keys(**kw):
+        c = fit_config(FitOptions(clip=tmp_path / "clip.mp4", out=tmp_path / "fit", **kw))
+        return c.objective.pose_length_weight, c.model.pose_translation_scale, c.model.pose_length
+
+    assert keys() == (1.0, 0.1, "depth")
+    assert keys(prior=False) == (0.0, 0.01, "network")  # the paper's translation factor, no step-length term
+    assert keys(overrides={"objective.pose_length_weight": 0.0, "model.pose_translation_scale": 0.01}) == (
+        0.0, 0.01, "depth")

@@ -61,7 +61,7 @@ class FitResult:
 
 
 def fit_config(options: FitOptions):
-    """The run config of a fit: the synthetic recipe's objective and schedule on the clip."""
+    """The run config of a fit: the synthetic recipe's objective and schedule on the clip; ``overrides`` win."""
     from dipe.config import load_config
 
     o = {
@@ -84,6 +84,12 @@ def fit_config(options: FitOptions):
         "objective.sparse_depth_weight": float(options.sparse_depth),
         "out": str(options.out / "train"),
     }
+    if options.prior:
+        # With the prior the pose network gives only each step's length. The step-length term trains it against
+        # the depth at the pair's tracks, at ten times the paper's translation factor: the recipe every fit
+        # figure in docs/results.md was measured with (there: better depth and held-out tail on three seeds).
+        o["objective.pose_length_weight"] = 1.0
+        o["model.pose_translation_scale"] = 0.1
     if options.minutes is not None:
         total = int(round(options.minutes * 60))
         o["trainer.max_time"] = f"00:{total // 3600:02d}:{total % 3600 // 60:02d}:{total % 60:02d}"

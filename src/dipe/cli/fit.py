@@ -38,7 +38,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--prior", action=argparse.BooleanOptionalAction, default=True,
         help="take each pair's rotation and direction from two-view geometry and learn the step's length and a "
-        "rotation correction (objective.pose_prior two_view; not DiPE); --no-prior: the network's own pose",
+        "rotation correction (objective.pose_prior two_view; not DiPE), the length trained against the depth at "
+        "the tracks (objective.pose_length_weight 1.0, model.pose_translation_scale 0.1); --no-prior: the "
+        "network's own pose",
     )
     p.add_argument(
         "--sparse-depth", type=float, default=0.5, metavar="W",
