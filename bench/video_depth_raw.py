@@ -18,7 +18,8 @@ Given ``--checkpoint`` more than once, the predictor is the models' ensemble
 (:class:`dipe.inference.DepthEnsemble`): what their seeds share, without what they disagree on. ``--grey``
 feeds the network the frames in grey (luma, repeated to three channels), as a model fitted on a grey clip
 such as KITTI 07's camera 0 saw them in training. ``--post-process`` averages each prediction with that of the
-flipped image.
+flipped image. ``--adapt-bn`` recomputes the depth network's batch-norm statistics from the unscored frames
+0-20 before scoring (AdaBN, a test-time adaptation that needs no training).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ SAMPLE = ROOT.parent / "shared" / "data" / "kitti_raw_sample"
 DRIVE = "2011_09_26/2011_09_26_drive_sample_sync"
 PRIOR_FRAMES = list(range(0, 19, 3))
 EVAL_FRAMES = list(range(21, 40, 3))
+ADAPT_FRAMES = list(range(0, 21))
 
 
 def write_video(data: Path, out: Path) -> None:
@@ -89,6 +91,22 @@ def grey_input(predict_batch):
     return of_grey
 
 
+def adapt_batch_norm(estimator, images) -> int:
+    """Replace the depth network's batch-norm running statistics by those of ``images`` ``[N, 3, H, W]``
+    (one pass in training mode, a plain average); returns how many layers changed."""
+    import torch
+
+    layers = [m for m in estimator.depth_net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for m in layers:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average: over one pass, exactly these images' statistics
+    estimator.depth_net.train()
+    with torch.no_grad():
+        estimator.predict_disp(images)
+    estimator.depth_net.eval()
+    return len(layers)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", type=Path, action="append",
@@ -96,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--grey", action="store_true", help="predict from the frames in grey, repeated to RGB")
     p.add_argument("--post-process", action="store_true",
                    help="average with the flipped image's prediction, as dipe evaluate depth --post-process")
+    p.add_argument("--adapt-bn", action="store_true",
+                   help="batch-norm statistics from the unscored frames 0-20 (AdaBN) before scoring")
     p.add_argument("--data", type=Path, default=SAMPLE)
     add_size_arguments(p)
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "kitti07" / "depth_raw")
@@ -122,14 +142,20 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     predict = grey_input(estimator.predict_batch) if args.grey else estimator.predict_batch
     with tempfile.TemporaryDirectory() as tmp:
-        def dataset(frames: list[int], name: str) -> KittiRawDataset:
+        def dataset(frames: list[int], name: str, depth: str | None = "velodyne") -> KittiRawDataset:
             split = Path(tmp) / f"{name}.txt"
             write_split(split, [SplitEntry(DRIVE, f, "l") for f in frames])
             return KittiRawDataset(
                 args.data, split, offsets=(0,), height=estimator.height, width=estimator.width,
-                depth="velodyne", legacy_minus_one=True,
+                depth=depth, legacy_minus_one=True,
             )
 
+        if args.adapt_bn:
+            adapt_set = dataset(ADAPT_FRAMES, "adapt", depth=None)  # scans only every third frame
+            images = torch.stack([adapt_set[i].frames[0] for i in range(len(adapt_set))])
+            for m in members:
+                n = adapt_batch_norm(m, images)
+            print(f"batch-norm statistics of {n} layers from frames {ADAPT_FRAMES[0]}-{ADAPT_FRAMES[-1]}")
         prior_set = dataset(PRIOR_FRAMES, "prior")
         prior = row_depth_prior(prior_set[i].depth for i in range(len(prior_set)))
         options = DepthOptions(

@@ -122,3 +122,31 @@ def test_the_raw_bench_feeds_grey_as_luma_in_three_equal_channels():
     assert seen[0].shape == (1, 3, 1, 3)
     for channel in range(3):
         torch.testing.assert_close(seen[0][0, channel, 0], torch.tensor([0.299, 0.587, 0.114]))
+
+
+def test_the_raw_bench_takes_batch_norm_statistics_from_the_adapting_images_alone():
+    bench = _load("video_depth_raw")
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.bn = torch.nn.BatchNorm2d(3)
+
+        def forward(self, x):
+            return [self.bn(x)]
+
+    class Estimator:
+        depth_net = Net()
+
+        def predict_disp(self, images):
+            return self.depth_net(images)[0]
+
+    estimator = Estimator()
+    estimator.depth_net.bn.running_mean.fill_(5.0)  # statistics of the training clip, to be replaced
+    estimator.depth_net.eval()
+    images = torch.rand(4, 3, 2, 3) + torch.tensor([0.0, 1.0, 2.0]).view(1, 3, 1, 1)
+    assert bench.adapt_batch_norm(estimator, images) == 1
+    bn = estimator.depth_net.bn
+    torch.testing.assert_close(bn.running_mean, images.mean(dim=(0, 2, 3)))
+    torch.testing.assert_close(bn.running_var, images.var(dim=(0, 2, 3), unbiased=True))
+    assert not estimator.depth_net.training  # scored in eval mode, with the new statistics
