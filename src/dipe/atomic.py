@@ -1,11 +1,14 @@
 """Writing outputs atomically: write beside the target under a temporary name, then rename.
 
 Every command's outputs go through here, so a killed or failed run never leaves a truncated file where a
-complete one is expected; the previous version stays valid until the new one is whole.
+complete one is expected; the previous version stays valid until the new one is whole. A write that fails
+on a full disk is reported as one ``OSError(ENOSPC)`` naming the file and the space left: ``torch.save``
+says only "unexpected pos" there.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
@@ -13,13 +16,33 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_folder", "atomic_write", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["LOW_SPACE", "atomic_folder", "atomic_write", "atomic_write_bytes", "atomic_write_text", "disk_full_error"]
+
+LOW_SPACE = 64 * 2**20  # bytes free after a failed write below which the disk is taken to be full
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def disk_full_error(path: Path, exc: BaseException) -> OSError | None:
+    """The one-line error for a write of ``path`` that failed with ``exc`` on a full disk, else None.
+
+    Full means ``ENOSPC``, or any other failure while less than :data:`LOW_SPACE` is free beside ``path``
+    (libraries such as ``torch.save`` lose the errno).
+    """
+    if not isinstance(exc, Exception):  # KeyboardInterrupt and the like stay what they are
+        return None
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        free = None
+    if not (isinstance(exc, OSError) and exc.errno == errno.ENOSPC) and (free is None or free >= LOW_SPACE):
+        return None
+    left = "" if free is None else f" ({free / 2**20:.0f} MiB free)"
+    return OSError(errno.ENOSPC, f"no space left on the device to write {path}{left}; nothing of it was kept")
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = False) -> None:
@@ -40,8 +63,11 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = 
                 os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        full = disk_full_error(path, exc)  # measured before the partial file frees its space
         tmp.unlink(missing_ok=True)
+        if full is not None:
+            raise full from exc
         raise
 
 
@@ -70,6 +96,9 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
         if path.exists():
             shutil.rmtree(path)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        full = disk_full_error(path, exc)
         shutil.rmtree(tmp, ignore_errors=True)
+        if full is not None:
+            raise full from exc
         raise

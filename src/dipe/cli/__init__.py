@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 
@@ -60,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
         result = args.func(args)
     except (UserError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as exc:
         print(f"dipe {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.errno != errno.ENOSPC:
+            raise
+        where = f": {exc.filename}" if exc.filename else ""  # dipe.atomic's message names the file itself
+        print(f"dipe {args.command}: error: {exc.strerror}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"dipe {args.command}: interrupted", file=sys.stderr)
