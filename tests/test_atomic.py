@@ -98,3 +98,16 @@ def test_a_folder_that_fills_the_disk_is_removed_and_named(tmp_path, monkeypatch
             (folder / "000000.png").write_bytes(b"x" * 100)
             raise OSError(errno.ENOSPC, "No space left on device", str(folder / "000001.png"))
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("code", [errno.EACCES, errno.EROFS])
+def test_an_output_folder_that_cannot_be_written_is_one_line(tmp_path, monkeypatch, capsys, code):
+    import dipe.cli.models
+    from dipe.cli import main
+
+    def run(args):
+        raise OSError(code, "denied", str(tmp_path / "out" / "depth.png"))
+
+    monkeypatch.setattr(dipe.cli.models, "_list", run)
+    assert main(["models"]) == 2
+    assert capsys.readouterr().err.strip() == f"dipe models: error: denied: {tmp_path / 'out' / 'depth.png'}"

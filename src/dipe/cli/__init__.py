@@ -14,6 +14,10 @@ _COMMANDS = [
 ]
 
 
+# Failures of the machine, not of dipe, that a user fixes (space, permissions): one line, exit 2.
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EACCES, errno.EPERM, errno.EROFS, getattr(errno, "EDQUOT", errno.ENOSPC)}
+
+
 class UserError(Exception):
     """An error the user caused (bad file, bad option): printed as one line, exit status 2."""
 
@@ -63,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dipe {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        if exc.errno != errno.ENOSPC:
+        if exc.errno not in _WRITE_ERRNOS:
             raise
         where = f": {exc.filename}" if exc.filename else ""  # dipe.atomic's message names the file itself
         print(f"dipe {args.command}: error: {exc.strerror}{where}", file=sys.stderr)
