@@ -45,6 +45,15 @@ def disk_full_error(path: Path, exc: BaseException) -> OSError | None:
     return OSError(errno.ENOSPC, f"no space left on the device to write {path}{left}; nothing of it was kept")
 
 
+def _fail(path: Path, exc: BaseException, remove: Callable[[], None]) -> None:
+    """After a failed write of ``path``: remove the partial output, raising the full-disk error in ``exc``'s
+    place where it is one (the free space measured before the removal frees the partial file's)."""
+    full = disk_full_error(path, exc)
+    remove()
+    if full is not None:
+        raise full from exc
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = False) -> None:
     """Call ``write(tmp)`` for a temporary file beside ``path``, then rename it over ``path``.
 
@@ -64,10 +73,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = 
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException as exc:
-        full = disk_full_error(path, exc)  # measured before the partial file frees its space
-        tmp.unlink(missing_ok=True)
-        if full is not None:
-            raise full from exc
+        _fail(path, exc, lambda: tmp.unlink(missing_ok=True))
         raise
 
 
@@ -97,8 +103,5 @@ def atomic_folder(path: str | Path) -> Iterator[Path]:
             shutil.rmtree(path)
         os.replace(tmp, path)
     except BaseException as exc:
-        full = disk_full_error(path, exc)
-        shutil.rmtree(tmp, ignore_errors=True)
-        if full is not None:
-            raise full from exc
+        _fail(path, exc, lambda: shutil.rmtree(tmp, ignore_errors=True))
         raise
