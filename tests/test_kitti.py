@@ -161,9 +161,23 @@ def test_bad_calibration_and_corrupt_scan(tmp_path):
     with pytest.raises(ValueError, match="S_rect_02"):
         KittiRawDataset(tmp_path, split)
     scan = tmp_path / DATE / DRIVE / "velodyne_points" / "data" / "0000000001.bin"
-    scan.write_bytes(scan.read_bytes()[:-3])
-    with pytest.raises(ValueError, match="0000000001.bin.*16-byte"):
-        read_velodyne(scan)
+    whole = scan.read_bytes()
+    # 13 bytes short leaves a float count that is a multiple of 4: only the file's size tells.
+    for cut in (3, 13):
+        scan.write_bytes(whole[:-cut])
+        with pytest.raises(ValueError, match="0000000001.bin.*16-byte"):
+            read_velodyne(scan)
+    # The dataset checks every scan when it is built, naming the split line, not when it reaches one.
+    cam.write_text(cam.read_text().replace(f"S_rect_02: {W + 2} {H}", f"S_rect_02: {W} {H}"))
+    split = tmp_path / "one.txt"
+    write_split(split, [SplitEntry(f"{DATE}/{DRIVE}", 1, "l")])
+    with pytest.raises(ValueError, match=r"0000000001\.bin.*16-byte.*:1\)"):
+        KittiRawDataset(tmp_path, split, offsets=(0,), depth="velodyne")
+    scan.write_bytes(b"")
+    with pytest.raises(ValueError, match=r"0000000001\.bin: size 0 bytes"):
+        KittiRawDataset(tmp_path, split, offsets=(0,), depth="velodyne")
+    scan.write_bytes(whole)
+    assert len(KittiRawDataset(tmp_path, split, offsets=(0,), depth="velodyne")) > 0
 
 
 def test_jpg_frames_are_detected(tmp_path):

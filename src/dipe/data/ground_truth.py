@@ -36,6 +36,7 @@ __all__ = [
     "project_velodyne",
     "read_depth_png",
     "read_raw_calib",
+    "check_velodyne_size",
     "read_velodyne",
     "save_ground_truth",
     "velodyne_path",
@@ -115,17 +116,22 @@ def velodyne_path(root: str | Path, folder: str, frame: int) -> Path:
     return Path(root) / folder / "velodyne_points" / "data" / f"{frame:010d}.bin"
 
 
-def read_velodyne(path: str | Path) -> np.ndarray:
-    """A KITTI Velodyne scan (float32 x, y, z, reflectance per point) -> ``[N, 4]`` float32."""
+def check_velodyne_size(path: str | Path) -> Path:
+    """Fail on a missing, empty or truncated scan from its size alone, so a dataset can check every scan
+    when it is built, before an evaluation reaches the bad one."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"Velodyne scan not found: {path}")
-    data = np.fromfile(path, dtype=np.float32)
-    if data.size % 4:
-        raise ValueError(
-            f"{path}: size {data.size * 4} bytes is not a whole number of 16-byte points (corrupt?)"
-        )
-    points = data.reshape(-1, 4)
+    size = path.stat().st_size
+    if size == 0 or size % 16:
+        raise ValueError(f"{path}: size {size} bytes is not a whole number of 16-byte points (corrupt?)")
+    return path
+
+
+def read_velodyne(path: str | Path) -> np.ndarray:
+    """A KITTI Velodyne scan (float32 x, y, z, reflectance per point) -> ``[N, 4]`` float32."""
+    path = check_velodyne_size(path)
+    points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
     if not np.all(np.isfinite(points[:, :3])):
         raise ValueError(f"{path}: scan contains NaN or inf coordinates")
     return points

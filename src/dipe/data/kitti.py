@@ -25,6 +25,7 @@ from torch.utils.data import Dataset
 from dipe.data.folder import K_norm_from_projection, check_size, image_size, load_frames
 from dipe.data.ground_truth import (
     KittiRawCalib,
+    check_velodyne_size,
     project_velodyne,
     read_depth_png,
     read_raw_calib,
@@ -143,8 +144,10 @@ class KittiRawDataset(Dataset):
                     )
             if self.depth_source == "velodyne":
                 scan = velodyne_path(self.root, e.folder, e.frame)
-                if not scan.is_file():
-                    raise FileNotFoundError(f"Velodyne scan not found: {scan} ({self.split_path}:{lineno})")
+                try:
+                    check_velodyne_size(scan)
+                except (FileNotFoundError, ValueError) as err:
+                    raise type(err)(f"{err} ({self.split_path}:{lineno})") from None
             elif self.depth_source == "improved":
                 png = improved_depth_path(self.root, e.folder, e.frame, cam, self.improved_root)
                 if not png.is_file():
