@@ -105,6 +105,13 @@ def test_pred_disps_with_nan_fail_by_map_before_any_image_is_scored(tmp_path, fo
                  "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
     assert "predicted disparities: map 3 contains NaN or inf" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    disps[3, 10, 20] = 0.1
+    disps[4, :2, :3] = -0.5  # e.g. log-depth saved by mistake: 1/d would score it as 1e-3 m or 80 m
+    np.save(bad, disps)
+    assert main(["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
+                 "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
+    assert "predicted disparities: map 4 has 6 negative values" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_save_pred_disps_to_a_folder_fails_before_the_evaluation(tmp_path, folder_data, monkeypatch, capsys):

@@ -400,6 +400,12 @@ def _check_pred_disps(pred_disps: np.ndarray, samples: Iterable[Sample], options
     for i in range(len(pred_disps)):  # map by map (a memory-mapped file stays on disk), before any ground truth
         if not np.all(np.isfinite(pred_disps[i])):
             raise ValueError(f"predicted disparities: map {i} contains NaN or inf")
+        negative = int(np.count_nonzero(pred_disps[i] < 0))
+        if negative:  # depth = 1/disparity: a negative one is no depth (zero stays "far", clamped to max_depth)
+            raise ValueError(
+                f"predicted disparities: map {i} has {negative} negative values (depth = 1/disparity needs "
+                f"disparities >= 0; is this a depth or log-depth map?)"
+            )
     try:
         count = len(samples)  # type: ignore[arg-type]
     except TypeError:
