@@ -131,3 +131,17 @@ def test_any_dataset_is_checked_from_its_samples(tmp_path):
     # min over the two neighbours per target against the per-pair median: the same footage, close numbers.
     assert a.motion_median == pytest.approx(b.motion_median, rel=0.2)
     assert a.fov_deg == pytest.approx(b.fov_deg) == pytest.approx(horizontal_fov(0.8 * 64, 64))
+
+
+def test_a_frame_folder_mixing_sizes_names_the_odd_frame(tmp_path, capsys):
+    """The check compares neighbours pixel by pixel; a frame of another size was a numpy broadcast error."""
+    from PIL import Image
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    rng = np.random.default_rng(0)
+    for i, (h, w) in enumerate([(64, 96), (64, 96), (48, 96), (64, 96)]):
+        Image.fromarray(rng.integers(0, 255, (h, w, 3), dtype=np.uint8)).save(frames / f"{i:06d}.png")
+    assert main(["check", str(frames), "--out", str(tmp_path / "r"), "--data.options.fov", "70"]) == 2
+    err = capsys.readouterr().err
+    assert f"{frames / '000002.png'}: 96x48, but {frames / '000000.png'} is 96x64" in err

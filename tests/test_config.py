@@ -63,6 +63,10 @@ def test_overrides_are_typed():
         ({"trainer": {"max_time": "soon"}}, ["trainer.max_time", "soon"]),
         ({"data": {"crop_prob": 1.5}}, ["data.crop_prob", "1.5"]),
         ({"data": {"crop_scale": 0.8}}, ["data.crop_scale", "0.8"]),
+        # NaN passes every range check ("< 0" is False): refused by name for every key, nested options too.
+        ({"objective": {"pose_teacher_weight": float("nan")}}, ["objective.pose_teacher_weight", "finite", "nan"]),
+        ({"optim": {"weight_decay": float("nan")}}, ["optim.weight_decay", "finite"]),
+        ({"data": {"options": {"intrinsics": [1.0, 2.0, float("inf"), 4.0]}}}, ["data.options.intrinsics[2]", "inf"]),
     ],
 )
 def test_bad_values_name_the_key(tree, words):

@@ -30,7 +30,24 @@ def test_a_negative_or_nan_sparse_depth_weight_is_refused_before_anything_runs(t
     for bad in ("-1", "nan"):
         assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--sparse-depth", bad]) == 2
         assert "--sparse-depth must be a weight >= 0" in capsys.readouterr().err
+    for bad in ("0", "nan", "inf"):
+        assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--minutes", bad]) == 2
+        assert "--minutes must be a positive number of minutes" in capsys.readouterr().err
+    assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--teacher", "nan"]) == 2
+    assert "'objective.pose_teacher_weight' must be a finite number, got nan" in capsys.readouterr().err
     assert not (tmp_path / "fit").exists()
+
+
+def test_a_clip_that_is_no_video_is_named_as_such(tmp_path, capsys):
+    """Not the synthetic dataset's "dataset.json not found", which a plain fit config would say."""
+    (tmp_path / "frames").mkdir()
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a video\n")
+    assert main(["fit", str(tmp_path / "frames"), "--out", str(tmp_path / "a")]) == 2
+    assert f"no video (.mp4, .mov, .mkv, .avi, .webm, .m4v) at {tmp_path / 'frames'}" in capsys.readouterr().err
+    assert main(["fit", str(notes), "--out", str(tmp_path / "b")]) == 2
+    assert f"{notes}: not a video file" in capsys.readouterr().err
+    assert not (tmp_path / "a" / "train").exists() and not (tmp_path / "b" / "train").exists()
 
 
 def test_a_bad_start_is_refused_before_the_clip_is_read(tmp_path, capsys):

@@ -564,8 +564,26 @@ def parse_keep_checkpoints(text: str) -> KeepCheckpoints:
     return KeepCheckpoints(best=best, every_n_epochs=every, everything=everything)
 
 
+def _first_non_finite(value: Any, key: str) -> tuple[str, float] | None:
+    """The key and value of the first NaN or inf number under ``value`` (a section, a list, a dict of options)."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (key, value)
+    if dataclasses.is_dataclass(value):
+        items = [(f"{key}.{f.name}" if key else f.name, getattr(value, f.name)) for f in dataclasses.fields(value)]
+    elif isinstance(value, dict):
+        items = [(f"{key}.{k}", v) for k, v in value.items()]
+    elif isinstance(value, (list, tuple)):
+        items = [(f"{key}[{i}]", v) for i, v in enumerate(value)]
+    else:
+        return None
+    return next((bad for k, v in items if (bad := _first_non_finite(v, k))), None)
+
+
 def validate_config(config: RunConfig) -> None:
     """Raise ValueError naming the key and value of the first impossible setting."""
+    # NaN passes every "< 0" and ">= 1" check below, and no setting means inf: refused here, once for all keys.
+    if bad := _first_non_finite(config, ""):
+        raise ValueError(f"config key '{bad[0]}' must be a finite number, got {bad[1]!r}")
     d, m, o, t, lg = config.data, config.model, config.optim, config.trainer, config.log
     if not config.name or "/" in config.name:
         raise ValueError(f"config key 'name' must be a non-empty name without '/', got {config.name!r}")

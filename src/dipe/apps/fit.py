@@ -66,6 +66,9 @@ def fit_config(options: FitOptions):
 
     o = {
         "data.root": str(options.clip),
+        # A clip is a video (or a folder holding one): said outright, so that a folder without one or a file of
+        # another kind gets the video reader's error, not the synthetic dataset's "dataset.json not found".
+        "data.dataset": "video",
         "data.height": options.height,
         "data.width": options.width,
         "data.batch_size": options.batch_size,

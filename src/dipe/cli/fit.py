@@ -62,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--steps must be at least 1, got {args.steps}")
     if not args.sparse_depth >= 0:  # also NaN
         raise UserError(f"--sparse-depth must be a weight >= 0, got {args.sparse_depth}")
+    if args.minutes is not None and not 0 < args.minutes < 10**6:  # also NaN and inf
+        raise UserError(f"--minutes must be a positive number of minutes, got {args.minutes}")
     out = args.out or Path("runs") / "fit" / (args.clip.stem or "clip")
     options = FitOptions(
         clip=args.clip, out=out, poses=args.poses, steps=args.steps, minutes=args.minutes, seed=args.seed,

@@ -398,7 +398,14 @@ def check_videos(
     """Check a video file or a folder of videos by decoding each once (nothing is cached or written);
     ``geometry`` adds the two-view check on reduced copies of the frames kept while decoding."""
     from dipe.data.folder import K_norm_from_pixels, fov_intrinsics, parse_intrinsics, read_calib_K
-    from dipe.data.video import check_stride, check_val_fraction, iter_video_frames, probe_video, split_ranges
+    from dipe.data.video import (
+        VIDEO_EXTENSIONS,
+        check_stride,
+        check_val_fraction,
+        iter_video_frames,
+        probe_video,
+        split_ranges,
+    )
     from dipe.data.video import video_files as list_videos
 
     stride, val_fraction = check_stride(stride), check_val_fraction(val_fraction)
@@ -407,7 +414,9 @@ def check_videos(
     if not videos:
         if not root.exists():
             raise FileNotFoundError(f"video not found: {root}")
-        raise FileNotFoundError(f"no video files at {root}")
+        if root.is_dir():
+            raise FileNotFoundError(f"no video ({', '.join(VIDEO_EXTENSIONS)}) at {root}")
+        raise ValueError(f"{root}: not a video file (extensions {', '.join(VIDEO_EXTENSIONS)})")
     if fov is not None:
         fov_intrinsics(fov, 2, 2)
     gap = max(abs(o) for o in offsets)

@@ -185,6 +185,20 @@ def _images_in(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
 
 
+def _same_size_frames(paths: Sequence[Path]):
+    """A sequence's frames as RGB arrays, failing at the first whose size differs from the first frame's: the
+    measures compare neighbours pixel by pixel (a sample's own loader finds it only when it reaches it)."""
+    first = None
+    for path in paths:
+        frame = read_image_array(path, "image", mode="RGB")
+        if first is None:
+            first = (path, frame.shape)
+        elif frame.shape != first[1]:
+            (h, w), (h0, w0) = frame.shape[:2], first[1][:2]
+            raise ValueError(f"{path}: {w}x{h}, but {first[0]} is {w0}x{h0}: one sequence's frames share one size")
+        yield frame
+
+
 class FolderDataset(Dataset):
     """Frames of one or more video sequences from plain folders (see the module docstring for layouts)."""
 
@@ -271,8 +285,7 @@ class FolderDataset(Dataset):
         if s not in self._measures:
             from dipe.data.measure import measure_frames
 
-            seq = self.sequences[s]
-            self._measures[s] = measure_frames(read_image_array(p, "image", mode="RGB") for p in seq.frames)
+            self._measures[s] = measure_frames(_same_size_frames(self.sequences[s].frames))
         return self._measures[s]
 
     def _filter_static(self, min_motion, measures: list) -> None:
