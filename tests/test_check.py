@@ -145,3 +145,12 @@ def test_a_frame_folder_mixing_sizes_names_the_odd_frame(tmp_path, capsys):
     assert main(["check", str(frames), "--out", str(tmp_path / "r"), "--data.options.fov", "70"]) == 2
     err = capsys.readouterr().err
     assert f"{frames / '000002.png'}: 96x48, but {frames / '000000.png'} is 96x64" in err
+
+
+def test_a_file_that_is_no_video_is_not_called_missing(tmp_path, capsys):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a video\n")
+    assert main(["check", str(notes), "--out", str(tmp_path / "r")]) == 2
+    assert f"{notes}: neither a frame folder nor a video file" in capsys.readouterr().err
+    assert main(["check", str(tmp_path / "absent"), "--out", str(tmp_path / "r")]) == 2
+    assert f"frame folder or video not found: {tmp_path / 'absent'}" in capsys.readouterr().err

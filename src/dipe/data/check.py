@@ -541,6 +541,10 @@ def check_data(
         from dipe.data.folder import FolderDataset
 
         base = Path(root)
+        if base.is_file():
+            from dipe.data.video import VIDEO_EXTENSIONS
+
+            raise ValueError(f"{base}: neither a frame folder nor a video file ({', '.join(VIDEO_EXTENSIONS)})")
         if not base.is_dir():
             raise FileNotFoundError(f"frame folder or video not found: {base}")
         if split is None and (base / "train").is_dir():
