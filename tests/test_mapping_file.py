@@ -14,6 +14,9 @@ def test_reads_yaml_and_json_mappings(tmp_path):
     assert read_mapping(tmp_path / "m.json", "metrics file") == {"abs_rel": 0.12, "n": 3}
     (tmp_path / "empty.yaml").write_text("")
     assert read_mapping(tmp_path / "empty.yaml", "config file", allow_empty=True) == {}
+    # A YAML merge may be overridden by the mapping's own key: that is no key given twice.
+    (tmp_path / "merge.yaml").write_text("base: &b {height: 96, width: 320}\ndata:\n  <<: *b\n  height: 128\n")
+    assert read_mapping(tmp_path / "merge.yaml", "config file")["data"] == {"height": 128, "width": 320}
 
 
 @pytest.mark.parametrize(
@@ -25,6 +28,11 @@ def test_reads_yaml_and_json_mappings(tmp_path):
         ("list.yaml", "- 1\n- 2\n", ValueError, r"list\.yaml: config file must be a mapping of keys, got list"),
         ("empty.yaml", "", ValueError, r"empty\.yaml: config file must be a mapping of keys, got NoneType"),
         ("python.yaml", "!!python/object/apply:os.system ['true']\n", ValueError, r"python\.yaml: not valid YAML"),
+        # safe_load and json.loads keep the last of two equal keys without a word
+        ("twice.yaml", "data:\n  height: 96\n  width: 320\n  height: 128\n", ValueError,
+         r"twice\.yaml: not valid YAML: key 'height' given twice in one mapping.* line 4"),
+        ("twice.json", '{"abs_rel": 0.1, "abs_rel": 0.2}', ValueError,
+         r"twice\.json: not valid JSON: key 'abs_rel' given twice"),
     ],
 )
 def test_bad_files_are_one_error_naming_the_file(tmp_path, name, text, error, message):
