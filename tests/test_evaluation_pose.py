@@ -103,3 +103,18 @@ def test_pose_mode_mismatch_is_reported():
         check_pose_mode("triples", 3)
     with pytest.raises(ValueError, match="one ground-truth pose"):
         evaluate_pose(_constant_velocity, _frames(10), _trajectory(9), plot=False)
+
+
+@pytest.mark.parametrize(("option", "message"), [(["--snippet", "0"], "snippet length must be an integer >= 2"),
+                                                 (["--snippet", "-2"], "snippet length"),
+                                                 (["--batch-size", "0"], "batch size must be an integer >= 1"),
+                                                 (["--device", "bogus"], "'bogus' is not a device")])
+def test_bad_pose_options_fail_before_the_model_is_read(tmp_path, capsys, option, message):
+    """The checkpoint does not exist: an error about the option, not about it, shows the order. --snippet 0
+    was an IndexError, --batch-size 0 a range() error."""
+    from dipe.cli import main
+
+    rc = main(["evaluate", "pose", "--checkpoint", str(tmp_path / "none.ckpt"), "--dataset", "kitti_odom",
+               "--data", str(tmp_path), "--sequence", "07", "--out", str(tmp_path / "o"), *option])
+    assert rc == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

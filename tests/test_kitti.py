@@ -132,6 +132,38 @@ def test_export_gt_cli_writes_known_depths(tmp_path):
     assert (item.depth > 0).sum() == 3
 
 
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda z: {**z, "rows": np.where(np.arange(len(z["rows"])) == 0, 60000, z["rows"]).astype(np.uint16)},
+         "map 0 .* has a point outside its 64x24 image"),
+        (lambda z: {**z, "shapes": np.full_like(z["shapes"], 10)}, "map 0 .* outside its 10x10 image"),
+        (lambda z: {**z, "depths": z["depths"][:-1]}, "3 rows, 3 columns and 2 depths"),
+        (lambda z: {**z, "offsets": z["offsets"] + np.array([0, 10**7])}, "offsets must rise from 0 to the 3"),
+        (lambda z: {**z, "depths": np.array([7.0, np.nan, 12.0], np.float32)}, "NaN, inf or not positive"),
+        (lambda z: {**z, "depths": np.array([7.0, np.inf, 12.0], np.float32)}, "NaN, inf or not positive"),
+        (lambda z: {**z, "shapes": z["shapes"][:, :1]}, r"shapes \(1, 1\)"),
+    ],
+)
+def test_an_edited_ground_truth_file_is_one_error_naming_it(tmp_path, edit, message):
+    """Each edit was an IndexError, a broadcast error or a NaN scored as ground truth."""
+    _write_fixture(tmp_path)
+    write_split(tmp_path / "one.txt", [SplitEntry(f"{DATE}/{DRIVE}", 1, "l")])
+    good = tmp_path / "gt.npz"
+    assert main(["kitti", "export-gt", "--data", str(tmp_path), "--split", str(tmp_path / "one.txt"),
+                 "--out", str(good)]) == 0
+    with np.load(good) as z:
+        arrays = dict(z)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **edit(arrays))
+    with pytest.raises(ValueError, match="bad.npz: .*" + message):
+        load_ground_truth(bad)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ValueError, match="cut.npz is not a dipe ground-truth file"):
+        load_ground_truth(cut)
+
+
 def test_missing_files_are_named(tmp_path, capsys):
     split = _write_fixture(tmp_path)
     # Frame 2 has no Velodyne scan.

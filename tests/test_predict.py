@@ -290,7 +290,9 @@ def test_missing_input_fails_before_loading(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("option", "message"),
     [(["--camera-height", "nan"], "camera height"), (["--camera-height", "-1"], "camera height"),
-     (["--batch-size", "0"], "batch size"), (["--out", "FILE"], "not a folder")],
+     (["--batch-size", "0"], "batch size"), (["--out", "FILE"], "not a folder"),
+     (["--out", ""], "output folder is empty"), (["--device", "bogus"], "'bogus' is not a device"),
+     (["--device", "cuda:99"], "--device cuda:99")],
 )
 def test_bad_options_fail_before_loading(tmp_path, capsys, option, message):
     """The checkpoint named does not exist: an error about the option, not about it, shows the order."""

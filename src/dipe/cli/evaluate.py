@@ -195,8 +195,9 @@ def _depth(args: argparse.Namespace) -> int:
     options = _options(args)
     from dipe.evaluation.depth import KITTI_MOTION_CLASSES, evaluate_depth
     from dipe.evaluation.motion_labels import motion_label_loader
-    from dipe.inference import DepthEstimator, check_inference_overrides
+    from dipe.inference import DepthEstimator, check_inference_overrides, resolve_device
 
+    resolve_device(args.device)  # a bad name or a missing GPU fails now, not after the model has loaded
     overrides = check_inference_overrides(overrides_of(args))
     if args.out.exists() and not args.out.is_dir():
         raise NotADirectoryError(f"--out must be a folder: {args.out}")
@@ -290,9 +291,17 @@ def _pose(args: argparse.Namespace) -> int:
     from dipe.data.calib import poses_of_frames, read_poses
     from dipe.data.frames import TargetFrames
     from dipe.data.video import is_video, video_files
-    from dipe.evaluation.pose import check_pose_mode, depth_of_frames, evaluate_pose
-    from dipe.inference import DepthEstimator, PoseEstimator, check_inference_overrides, lengths_from_depth
+    from dipe.evaluation.pose import check_pose_mode, check_pose_options, depth_of_frames, evaluate_pose
+    from dipe.inference import (
+        DepthEstimator,
+        PoseEstimator,
+        check_inference_overrides,
+        lengths_from_depth,
+        resolve_device,
+    )
 
+    resolve_device(args.device)
+    check_pose_options(args.snippet, args.batch_size)
     overrides = check_inference_overrides(overrides_of(args))
     if args.dataset is None:
         if not is_video(args.data):

@@ -85,8 +85,9 @@ def run(args: argparse.Namespace) -> int:
         predict_inputs,
     )
     from dipe.cli import UserError
-    from dipe.inference import check_inference_overrides
+    from dipe.inference import check_inference_overrides, resolve_device
 
+    resolve_device(args.device)  # a bad name or a missing GPU fails now, not after the model has loaded
     if not args.checkpoint and not args.onnx:
         raise UserError("give --checkpoint CKPT, --model NAME (`dipe models` lists them) or --onnx FILE")
     if args.trajectory and not args.checkpoint:

@@ -18,6 +18,7 @@ Exported sets are stored sparse (row, column, depth per valid pixel) in one ``.n
 from __future__ import annotations
 
 import io
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,18 +226,43 @@ def load_ground_truth(path: str | Path) -> list[GroundTruthDepth]:
         with np.load(path, allow_pickle=False) as z:
             names, shapes, offsets = z["names"], z["shapes"], z["offsets"]
             rows, cols, depths = z["rows"], z["cols"], z["depths"]
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(
             f"{path} is not a dipe ground-truth file ({exc}); make one with `dipe kitti export-gt`"
         ) from None
+    _check_ground_truth_arrays(path, names, shapes, offsets, rows, cols, depths)
     out = []
     for i, name in enumerate(names):
         H, W = (int(s) for s in shapes[i])
         a, b = offsets[i], offsets[i + 1]
+        r, c = rows[a:b].astype(np.int64), cols[a:b].astype(np.int64)
+        if len(r) and (r.max() >= H or c.max() >= W):
+            raise ValueError(f"{path}: map {i} ({name}) has a point outside its {W}x{H} image (corrupt?)")
         depth = np.zeros((H, W), np.float32)
-        depth[rows[a:b].astype(np.int64), cols[a:b].astype(np.int64)] = depths[a:b]
+        depth[r, c] = depths[a:b]
         out.append(GroundTruthDepth(str(name), depth))
     return out
+
+
+def _check_ground_truth_arrays(path: Path, names, shapes, offsets, rows, cols, depths) -> None:
+    """The arrays of a ground-truth file agree with each other and hold only positive finite depths: a file
+    edited or cut by hand is one error naming it, never an index error or a NaN scored as ground truth."""
+    n = len(names)
+    bad = None
+    if names.ndim != 1 or shapes.shape != (n, 2) or offsets.shape != (n + 1,):
+        bad = f"{n} names, shapes {shapes.shape}, offsets {offsets.shape} (want [N, 2] and [N + 1])"
+    elif not (len(rows) == len(cols) == len(depths)):
+        bad = f"{len(rows)} rows, {len(cols)} columns and {len(depths)} depths"
+    elif n and (offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != len(depths)):
+        bad = f"offsets must rise from 0 to the {len(depths)} points"
+    elif np.any(shapes < 1):
+        bad = "an image size below 1 pixel"
+    elif not np.all(np.isfinite(depths)) or np.any(depths <= 0):
+        bad = "a depth that is NaN, inf or not positive"
+    if bad:
+        raise ValueError(
+            f"{path}: not a consistent dipe ground-truth file: {bad}; remake it with `dipe kitti export-gt`"
+        )
 
 
 def export_ground_truth(
@@ -263,8 +289,10 @@ def export_ground_truth(
         if date not in calibs:
             calibs[date] = read_raw_calib(root / date, velodyne=True)
         scan = velodyne_path(root, e.folder, e.frame)
-        if not scan.is_file():
-            raise FileNotFoundError(f"Velodyne scan not found: {scan} (split entry {e.folder} {e.frame})")
+        try:
+            check_velodyne_size(scan)
+        except (FileNotFoundError, ValueError) as err:
+            raise type(err)(f"{err} (split entry {e.folder} {e.frame})") from None
     items = []
     for e in entries:
         calib = calibs[e.folder.split("/")[0]]

@@ -32,6 +32,7 @@ from dipe.evaluation.snippets import _relative, chain_relative_poses, snippet_at
 __all__ = [
     "PoseReport",
     "check_pose_mode",
+    "check_pose_options",
     "chain_relative_poses",
     "depth_of_frames",
     "evaluate_pose",
@@ -255,6 +256,15 @@ def plot_trajectory(gt_poses: np.ndarray, pred_poses: np.ndarray, path: str | Pa
     plot_top_view(path, [("ground truth", gt_poses, "k-"), ("prediction (Sim(3)-aligned)", pred_poses, "r--")], title)
 
 
+def check_pose_options(snippet_length: int, batch_size: int) -> None:
+    """A snippet is at least two frames (one step to align) and a batch at least one pair: checked before any
+    model is loaded (``dipe evaluate pose``), not where the first snippet is cut."""
+    if not isinstance(snippet_length, int) or snippet_length < 2:
+        raise ValueError(f"snippet length must be an integer >= 2 (frames per snippet), got {snippet_length!r}")
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch size must be an integer >= 1, got {batch_size!r}")
+
+
 def evaluate_pose(
     predict_fn: PosePredictFn,
     frames: Sequence[Tensor],
@@ -286,6 +296,7 @@ def evaluate_pose(
             (``model.pose_length: depth``; see :func:`poses_on_two_view`).
     """
     check_pose_mode(mode, num_frames)
+    check_pose_options(snippet_length, batch_size)
     gt_poses = np.asarray(gt_poses, dtype=np.float64)
     N = len(frames)
     if pose_prior is not None and (mode != "pairs" or len(pose_prior) != N - 1):

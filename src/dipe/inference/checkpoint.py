@@ -27,10 +27,21 @@ INFERENCE_OVERRIDES = ("data.height", "data.width", "objective.min_depth", "obje
 
 
 def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    """``"auto"`` -> CUDA when available, else CPU."""
+    """``"auto"`` -> CUDA when available, else CPU; a name torch does not know, or a CUDA device that this
+    machine lacks, is one ``ValueError`` naming the value (torch would fail later, at the first tensor moved)."""
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"--device {device!r} is not a device: auto, cpu, cuda or cuda:N") from None
+    if resolved.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(f"--device {device}: no CUDA device is available here; use --device cpu or auto")
+        if resolved.index is not None and resolved.index >= count:
+            raise ValueError(f"--device {device}: this machine has {count} CUDA device(s), 0..{count - 1}")
+    return resolved
 
 
 def check_inference_overrides(overrides: Mapping[str, Any] | None) -> dict[str, Any]:

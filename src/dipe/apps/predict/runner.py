@@ -263,6 +263,8 @@ def check_predict_options(batch_size: int, camera_height: float | None, out: str
         raise ValueError(f"batch size must be >= 1, got {batch_size}")
     if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
         raise ValueError(f"camera height must be a positive number of metres, got {camera_height}")
+    if not str(out).strip():
+        raise ValueError("the output folder is empty: give --out FOLDER (predictions would land in the current one)")
     if Path(out).exists() and not Path(out).is_dir():
         raise NotADirectoryError(f"output path exists and is not a folder: {out}")
 
