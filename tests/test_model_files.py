@@ -226,6 +226,36 @@ def test_model_folder_with_wrong_shapes_names_the_key(tmp_path, checkpoint):
         load_model_folder(folder)
 
 
+def test_weights_holding_nan_are_refused_by_key_on_every_path(tmp_path, checkpoint, capsys):
+    """A diverged run's weights: predict wrote all-NaN depth maps, export a NaN model folder and ONNX failed
+    with a RuntimeError traceback from its output comparison."""
+    import json
+
+    from PIL import Image
+
+    ckpt = torch.load(checkpoint, weights_only=True)
+    key = next(k for k in ckpt["state_dict"] if k.startswith("depth_net.") and k.endswith(".weight"))
+    ckpt["state_dict"][key] = torch.full_like(ckpt["state_dict"][key], float("nan"))
+    nan = tmp_path / "nan.ckpt"
+    torch.save(ckpt, nan)
+    name = key.removeprefix("depth_net.")
+    image = tmp_path / "a.png"
+    Image.new("RGB", (64, 40), (90, 120, 150)).save(image)
+    for argv in (["predict", str(image), "--checkpoint", str(nan), "--out", str(tmp_path / "p"), "--no-progress"],
+                 ["export", "--checkpoint", str(nan), "--format", "safetensors", "--out", str(tmp_path / "m")],
+                 ["export", "--checkpoint", str(nan), "--out", str(tmp_path / "d.onnx")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"{nan}: weight {name!r} of depth_net holds NaN or inf" in err and "Traceback" not in err
+    assert not (tmp_path / "m").exists() and not (tmp_path / "d.onnx").exists()
+    assert not (tmp_path / "p").exists() or not any((tmp_path / "p").iterdir())
+    metrics = tmp_path / "metrics.json"
+    metrics.write_text(json.dumps({"abs_rel": float("nan"), "a1": 0.9}))
+    assert main(["export", "--checkpoint", str(checkpoint), "--format", "safetensors", "--out", str(tmp_path / "m"),
+                 "--metrics", str(metrics)]) == 2
+    assert f"{metrics}: metric 'abs_rel' is nan" in capsys.readouterr().err and not (tmp_path / "m").exists()
+
+
 def test_compare_state_dicts_names_missing_unexpected_and_reshaped_keys():
     from dipe.models.checkpoint import compare_state_dicts
 

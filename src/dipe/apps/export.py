@@ -21,6 +21,7 @@ same ``height``/``width``/``predict_batch`` interface as :class:`dipe.inference.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import warnings
@@ -266,7 +267,11 @@ def export_model_folder(
     from dipe.models.model_folder import save_model_folder
 
     if isinstance(metrics, (str, os.PathLike)):
+        source = str(metrics)
         metrics = read_mapping(metrics, "metrics file")
+        for key, value in metrics.items():  # a card is what others quote: no NaN figure on it
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{source}: metric {key!r} is {value}, not a figure to put on a model card")
     config, depth_net, pose_net = load_checkpoint(checkpoint, overrides)
     notes = ""
     if Path(checkpoint).is_file():

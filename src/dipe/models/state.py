@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import torch
 from torch import Tensor, nn
 
 __all__ = ["COMPILE_PART", "StateMismatch", "compare_state_dicts", "compile_free_name", "load_state_into",
@@ -84,6 +85,9 @@ def load_state_into(net: nn.Module, state: Mapping[str, Tensor], source: str, na
         else:
             detail = f"{len(unexpected)} unexpected keys, first {unexpected[0]!r}"
         raise ValueError(f"{source}: weights of {name} do not fit its config: {detail}")
+    for key, tensor in state.items():  # a diverged run's weights would give NaN depth, and a NaN model card
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{source}: weight {key!r} of {name} holds NaN or inf (saved from a run that diverged?)")
     net.load_state_dict(dict(state))
 
 
