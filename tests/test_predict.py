@@ -253,6 +253,10 @@ def test_unreadable_files_are_skipped_by_name(tmp_path, checkpoint, capsys):
         assert name in err
     assert "readme.txt" not in err
     assert sorted(p.name for p in out.iterdir()) == ["good_depth.npy", "good_depth.png"]
+    (inputs / "good.png").unlink()  # every input fails: exit 1 as before, and no empty folder left
+    out2 = tmp_path / "out2"
+    assert main(["predict", str(inputs), "--checkpoint", str(checkpoint), "--out", str(out2), "--no-progress"]) == 1
+    assert "notes.png" in capsys.readouterr().err and not out2.exists()
 
 
 def test_not_a_checkpoint_is_a_clear_error(tmp_path, capsys):

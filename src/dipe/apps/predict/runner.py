@@ -305,6 +305,7 @@ def predict_inputs(
     K_norm = check_K_norm(K_norm)
     items = collect_inputs(inputs)
     out = Path(out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     warn = warn or (lambda msg: print(msg, file=sys.stderr))
     if any(i.kind == "video" for i in items) and side_by_side:
@@ -334,4 +335,6 @@ def predict_inputs(
         for item in items:
             if item.kind == "video":
                 runner.video(item, pose_model, side_by_side)
+    if created and not any(out.iterdir()):  # every input failed: no empty folder that looks like a result
+        out.rmdir()
     return report
