@@ -136,6 +136,16 @@ def test_fit_on_a_real_clip_writes_the_pose_table_with_references_and_the_report
     assert (out / "predict" / "k07_trajectory.png").is_file() and (out / "predict" / "k07_poses_two_view.txt").is_file()
     assert list((out / "predict" / "pointcloud").glob("*.ply"))
     assert "pose teacher: two-view geometry decided" in capsys.readouterr().out
+    # The fitted model evaluates on the video by itself: two-view geometry from the calib.txt beside it.
+    ckpt = str(out / "train" / "checkpoints" / "last.ckpt")
+    ev = ["evaluate", "pose", "--checkpoint", ckpt, "--data", str(clip), "--poses", str(poses),
+          "--cache", str(tmp_path / "cache")]
+    assert main([*ev, "--out", str(tmp_path / "ev")]) == 0
+    metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert metrics["snippets"] == 26 and "two-view geometry" in metrics["references"]
+    (clip.parent / "calib.txt").unlink()
+    assert main([*ev, "--out", str(tmp_path / "ev2")]) == 2
+    assert f"put the clip's calib.txt beside {clip}" in capsys.readouterr().err
 
 
 def test_the_prior_brings_the_step_length_recipe_and_overrides_still_win(tmp_path):

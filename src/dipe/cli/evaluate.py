@@ -321,14 +321,26 @@ def _pose(args: argparse.Namespace) -> int:
     if args.dataset == "video":
         from dipe.data.video import VideoDataset
 
-        # The pose evaluation reads no intrinsics: a placeholder (normalised, centred) satisfies the dataset.
-        dataset = VideoDataset(
-            args.data, "all", offsets=(0,), height=height, width=width, stride=args.stride, cache=args.cache,
-            intrinsics=(1.0, 1.0, 0.5, 0.5),
-        )
+        # Two-view geometry needs the intrinsics: a calib.txt beside the video, as training reads them. Without
+        # one, a placeholder (normalised, centred) satisfies the dataset and two-view geometry is skipped.
+        common = dict(offsets=(0,), height=height, width=width, stride=args.stride, cache=args.cache)
+        try:
+            dataset = VideoDataset(args.data, "all", **common)
+            K_known = True
+        except FileNotFoundError as exc:
+            if not str(exc).startswith("no intrinsics"):
+                raise
+            dataset = VideoDataset(args.data, "all", **common, intrinsics=(1.0, 1.0, 0.5, 0.5))
+            K_known = False
         gt = poses_of_frames(poses, dataset.videos[0].indices, args.poses, args.data)
         frames = TargetFrames(dataset)
-        images, K_pixels = None, None  # the pose evaluation of a video reads no intrinsics
+        images, K_pixels = None, None
+        if K_known:
+            from dipe.data.folder import image_size
+            from dipe.evaluation.two_view_reference import K_pixels_from_norm
+
+            images = list(dataset.sequences[0].frames)
+            K_pixels = K_pixels_from_norm(dataset.sequences[0].K_norm, *image_size(images[0]))
     elif args.dataset == "kitti_odom":
         from dipe.data.kitti_odometry import KittiOdometryDataset
 
@@ -366,7 +378,7 @@ def _pose(args: argparse.Namespace) -> int:
         K_pixels = K_pixels_from_norm(seq.K_norm, *image_size(images[0]))
     two_view = None
     if args.two_view and images is None:
-        print("two-view reference skipped: the video's intrinsics are not read by the pose evaluation")
+        print(f"two-view reference skipped: no intrinsics for {args.data} (a calib.txt beside it gives them)")
     elif args.two_view:
         from dipe.evaluation.two_view_reference import two_view_pairs
 
@@ -377,9 +389,12 @@ def _pose(args: argparse.Namespace) -> int:
     if on_prior and two_view is None:
         from dipe.cli import UserError
 
+        why = ("drop --no-two-view" if not args.two_view else
+               f"put the clip's calib.txt beside {args.data} (P0 or K line), as for training" if images is None
+               else "install opencv-python-headless")
         raise UserError(
             f"{args.checkpoint}: this pose network was trained on two-view geometry (objective.pose_prior: "
-            "two_view) and needs it to give poses; drop --no-two-view (and install opencv-python-headless)"
+            f"two_view) and needs it to give poses; {why}"
         )
     report = evaluate_pose(
         estimator.predict,
