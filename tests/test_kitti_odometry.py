@@ -58,6 +58,23 @@ def test_poses_of_a_strided_video_and_too_few_lines():
         poses_of_frames(poses, [0, 7], "p.txt", "v.mp4")
 
 
+def test_a_pose_whose_3x3_part_is_no_rotation_is_refused_by_line(tmp_path):
+    """5 * I was aligned and scored as a camera pose; a mirror (det -1) too."""
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, 2, 3] = np.arange(4)
+    path = tmp_path / "p.txt"
+    write_poses(path, poses)
+    assert np.allclose(read_poses(path), poses)
+    for bad, message in ((5 * np.eye(3), r"\|R\^T R - I\| = 24"), (np.diag([1.0, 1.0, -1.0]), "det R = -1")):
+        edited = poses.copy()
+        edited[2, :3, :3] = bad
+        write_poses(path, edited)
+        text = path.read_text()
+        path.write_text("\n" + text)  # a blank line first: the line named is the file's, not the pose's index
+        with pytest.raises(ValueError, match=r"p\.txt:4: not a camera pose: .*" + message):
+            read_poses(path)
+
+
 def test_split_lines_and_missing_frames(tmp_path):
     _fixture(tmp_path)
     split = tmp_path / "split.txt"

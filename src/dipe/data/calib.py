@@ -49,7 +49,7 @@ def read_poses(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"pose file not found: {path}")
-    rows = []
+    rows, linenos = [], []
     for lineno, line in enumerate(path.read_text().splitlines(), 1):
         if not line.strip():
             continue
@@ -60,11 +60,25 @@ def read_poses(path: str | Path) -> np.ndarray:
         if len(values) != 12:
             raise ValueError(f"{path}:{lineno}: expected 12 numbers, got {len(values)}")
         rows.append(values)
+        linenos.append(lineno)
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     if rows:
         poses[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
     if not np.all(np.isfinite(poses)):
         raise ValueError(f"{path}: poses contain NaN or inf")
+    if len(poses):
+        # Each 3x3 block must be a rotation (KITTI's 7 significant digits leave ~1e-6); a scaled or sheared one
+        # would be aligned and scored as if it were a camera pose.
+        R = poses[:, :3, :3]
+        error = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+        bad = np.flatnonzero((error > 1e-3) | (det < 0))
+        if len(bad):
+            i = int(bad[0])
+            raise ValueError(
+                f"{path}:{linenos[i]}: not a camera pose: its 3x3 part is no rotation "
+                f"(|R^T R - I| = {error[i]:.3g}, det R = {det[i]:.3g})"
+            )
     return poses
 
 
