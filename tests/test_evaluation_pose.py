@@ -118,3 +118,20 @@ def test_bad_pose_options_fail_before_the_model_is_read(tmp_path, capsys, option
                "--data", str(tmp_path), "--sequence", "07", "--out", str(tmp_path / "o"), *option])
     assert rc == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_options_that_would_be_ignored_are_refused(tmp_path, capsys):
+    from dipe.cli import main
+
+    base = ["evaluate", "pose", "--checkpoint", str(tmp_path / "none.ckpt"), "--dataset", "kitti_odom",
+            "--data", str(tmp_path), "--sequence", "07", "--out", str(tmp_path / "o")]
+    assert main([*base, "--stride", "0", "--poses", str(tmp_path / "p.txt")]) == 2
+    err = capsys.readouterr().err
+    assert "--poses, --stride: options of a video's evaluation, ignored by --dataset kitti_odom" in err
+    depth = ["evaluate", "depth", "--checkpoint", str(tmp_path / "none.ckpt"), "--data", str(tmp_path),
+             "--out", str(tmp_path / "o"), "--gt", str(tmp_path / "gt.npz")]
+    assert main([*depth, "--dataset", "kitti", "--improved-gt"]) == 2
+    assert "give --gt FILE or --improved-gt, not both" in capsys.readouterr().err
+    assert main([*depth, "--dataset", "folder"]) == 2
+    assert "--gt and --improved-gt are KITTI ground truth; folder data" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

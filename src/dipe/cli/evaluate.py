@@ -209,6 +209,10 @@ def _depth(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--{next(iter(overrides))}: saved --pred-disps have their own size; overrides need --checkpoint"
         )
+    if args.gt is not None and args.improved_gt:
+        raise ValueError("give --gt FILE or --improved-gt, not both (each names the ground truth)")
+    if args.dataset != "kitti" and (args.gt is not None or args.improved_gt):
+        raise ValueError(f"--gt and --improved-gt are KITTI ground truth; {args.dataset} data has its own depth maps")
     if args.gt_convention is not None and (args.dataset != "kitti" or args.gt or args.improved_gt):
         raise ValueError("--gt-convention is for KITTI Velodyne ground truth (not --gt, --improved-gt, synth, folder)")
     pred_disps = estimator = None
@@ -307,6 +311,12 @@ def _pose(args: argparse.Namespace) -> int:
         if not is_video(args.data):
             raise ValueError("--dataset is required unless --data is a video file (kitti_odom, synth or video)")
         args.dataset = "video"
+    if args.dataset != "video":  # these would be ignored: the dataset's own poses and every frame are used
+        given = [flag for flag, on in (("--poses", args.poses is not None), ("--stride", args.stride != 1),
+                                       ("--cache", args.cache is not None)) if on]
+        if given:
+            flags = ", ".join(given)
+            raise ValueError(f"{flags}: options of a video's evaluation, ignored by --dataset {args.dataset}")
     if args.dataset == "video":
         if args.poses is None:
             raise ValueError(f"--poses FILE (KITTI format, one pose per frame) is needed to evaluate {args.data}")
