@@ -132,6 +132,14 @@ def test_bad_export_requests(tmp_path, checkpoint, estimators, capsys):
     not_ckpt.write_text("nope")
     assert main(["export", "--checkpoint", str(not_ckpt), "--out", str(tmp_path / "y.onnx")]) == 2
     assert "x.ckpt" in capsys.readouterr().err
+    # Options that contradict each other, refused before the checkpoint is read (it is a text file here).
+    for argv, message in (
+        (["--out", str(tmp_path / "d.txt")], "name the onnx file with .onnx"),
+        (["--format", "torchscript", "--out", str(tmp_path / "d.onnx")], "name the torchscript file with .pt"),
+        (["--format", "safetensors", "--pose", "--out", str(tmp_path / "m")], "--pose is for onnx and torchscript"),
+    ):
+        assert main(["export", "--checkpoint", str(not_ckpt), *argv]) == 2
+        assert message in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["junk.onnx", "x.ckpt"]
 
 

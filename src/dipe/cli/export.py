@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from dipe.cli.overrides import INFERENCE_OVERRIDES_HELP, accept_overrides, overrides_of
 
@@ -39,6 +40,12 @@ def run(args: argparse.Namespace) -> int:
     from dipe.inference import check_inference_overrides
 
     overrides = check_inference_overrides(overrides_of(args))
+    suffix = Path(args.out).suffix.lower()
+    if args.format == "safetensors" and args.pose:
+        raise ValueError("--pose is for onnx and torchscript; a safetensors model folder always holds both networks")
+    wanted = {"onnx": (".onnx",), "torchscript": (".pt", ".pth", ".ts", ".torchscript")}.get(args.format)
+    if wanted and suffix not in wanted:  # a file named for one format holding another misleads whoever opens it
+        raise ValueError(f"--out {args.out}: name the {args.format} file with {' or '.join(wanted)}")
     if args.format == "safetensors":
         folder = export_model_folder(args.checkpoint, args.out, metrics=args.metrics, overrides=overrides)
         print(f"dipe export: model folder -> {folder} (model.safetensors, config.yaml, README.md)")
