@@ -31,6 +31,7 @@ def test_reads_yaml_and_json_mappings(tmp_path):
         # safe_load and json.loads keep the last of two equal keys without a word
         ("twice.yaml", "data:\n  height: 96\n  width: 320\n  height: 128\n", ValueError,
          r"twice\.yaml: not valid YAML: key 'height' given twice in one mapping.* line 4"),
+        ("unhashable.yaml", "? [a, b]\n: 1\n", ValueError, r"unhashable\.yaml: not valid YAML: .*unhashable key"),
         ("twice.json", '{"abs_rel": 0.1, "abs_rel": 0.2}', ValueError,
          r"twice\.json: not valid JSON: key 'abs_rel' given twice"),
     ],

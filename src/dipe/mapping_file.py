@@ -4,8 +4,10 @@ read with a ``SafeLoader``); a key given twice is an error, not the last one sil
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+from collections.abc import Hashable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,7 @@ def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return seen
 
 
+@functools.cache
 def _unique_key_loader() -> type:
     """``yaml.SafeLoader`` that refuses a key given twice in one mapping, which ``safe_load`` resolves silently
     to the last one: a config with ``height: 96`` and, further down, ``height: 128`` is a mistake to name."""
@@ -38,6 +41,8 @@ def _unique_key_loader() -> type:
                 if key_node.tag == "tag:yaml.org,2002:merge":  # `<<:` merges; an own key may override those
                     continue
                 key = self.construct_object(key_node, deep=deep)
+                if not isinstance(key, Hashable):  # SafeLoader's own error names an unhashable key
+                    break
                 if key in keys:
                     raise yaml.constructor.ConstructorError(
                         None, None, f"key {key!r} given twice in one mapping", key_node.start_mark
