@@ -49,6 +49,7 @@ def run_pose(args: argparse.Namespace) -> int:
     check_pose_mode(estimator.pose_mode, estimator.num_frames, args.pose_mode)
     height, width = getattr(estimator, "height", None), getattr(estimator, "width", None)
     if args.dataset == "video":
+        from dipe.data.folder import NoIntrinsicsError
         from dipe.data.video import VideoDataset
 
         # Two-view geometry needs the intrinsics: a calib.txt beside the video, as training reads them. Without
@@ -57,9 +58,7 @@ def run_pose(args: argparse.Namespace) -> int:
         try:
             dataset = VideoDataset(args.data, "all", **common)
             K_known = True
-        except FileNotFoundError as exc:
-            if not str(exc).startswith("no intrinsics"):
-                raise
+        except NoIntrinsicsError:
             dataset = VideoDataset(args.data, "all", **common, intrinsics=(1.0, 1.0, 0.5, 0.5))
             K_known = False
         gt = poses_of_frames(poses, dataset.videos[0].indices, args.poses, args.data)

@@ -538,7 +538,7 @@ def check_data(
             raise ValueError(f"data.options {unknown} are not options of video data (known: {', '.join(keys)})")
         return check_videos(root, offsets, **{k: v for k, v in options.items() if k in keys}, geometry=geometry)
     if name == "folder":
-        from dipe.data.folder import FolderDataset
+        from dipe.data.folder import FolderDataset, NoIntrinsicsError
 
         base = Path(root)
         if base.is_file():
@@ -551,9 +551,7 @@ def check_data(
             split = "train"
         try:
             ds = FolderDataset(base, split, offsets=offsets, **options)
-        except FileNotFoundError as exc:
-            if not str(exc).startswith("no intrinsics"):
-                raise
+        except NoIntrinsicsError:
             ds = FolderDataset(base, split, offsets=offsets, intrinsics=(1.0, 1.0, 0.5, 0.5),
                                **{k: v for k, v in options.items() if k not in ("fov", "intrinsics", "calib")})
             ds._unknown_intrinsics = True

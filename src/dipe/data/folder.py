@@ -44,6 +44,7 @@ __all__ = [
     "FolderDataset",
     "K_norm_from_pixels",
     "K_norm_from_projection",
+    "NoIntrinsicsError",
     "check_size",
     "fov_intrinsics",
     "load_frames",
@@ -183,6 +184,11 @@ class _Sequence:
 
 def _images_in(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS)
+
+
+class NoIntrinsicsError(FileNotFoundError):
+    """Footage without intrinsics: callers that can do without them (the check, the pose evaluation of a video)
+    catch this and go on with a placeholder."""
 
 
 def _same_size_frames(paths: Sequence[Path]):
@@ -343,7 +349,7 @@ class FolderDataset(Dataset):
             if path.is_file():
                 K = read_calib_K(path)
                 return K_norm_from_pixels(K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H)
-        raise FileNotFoundError(
+        raise NoIntrinsicsError(
             f"no intrinsics for {what or seq_dir}: give --intrinsics fx,fy,cx,cy (pixels; data.options.intrinsics "
             f"in a config), a calib.txt, or data.options.fov DEGREES (horizontal field of view) for footage without "
             f"calibration (looked for {seq_dir / 'calib.txt'}"

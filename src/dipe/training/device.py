@@ -155,11 +155,9 @@ def resolve_device(device: str) -> str:
     where there is none, is an error naming the value."""
     if device not in DEVICE_CHOICES:
         raise ValueError(f"--device must be auto, cpu or cuda, got {device!r}")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is available here; use --device cpu or auto")
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device
+    from dipe.inference.checkpoint import resolve_device as torch_device  # the one check of a device name
+
+    return torch_device(device).type
 
 
 @dataclass(frozen=True)
