@@ -225,7 +225,7 @@ def test_variants_are_read_from_the_packaged_yaml(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("text,message", [("", "no seed"), (" , ", "no seed"), ("0,1,0", "twice"),
                                           ("0,x", "'x' is not an integer"), ("1.5", "'1.5' is not an integer"),
-                                          ("-1", "negative")])
+                                          ("-1", "-1 is out of range"), ("4294967296", "from 0 to 4294967295")])
 def test_bad_seeds(text, message):
     with pytest.raises(ValueError, match=message):
         parse_seeds(text)

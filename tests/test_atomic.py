@@ -9,7 +9,7 @@ from collections import namedtuple
 import pytest
 
 import dipe.atomic
-from dipe.atomic import LOW_SPACE, atomic_write, atomic_write_text
+from dipe.atomic import LOW_SPACE, atomic_write, atomic_write_text, make_folder
 
 Usage = namedtuple("Usage", "total used free")
 
@@ -111,3 +111,16 @@ def test_an_output_folder_that_cannot_be_written_is_one_line(tmp_path, monkeypat
     monkeypatch.setattr(dipe.cli.models, "_list", run)
     assert main(["models"]) == 2
     assert capsys.readouterr().err.strip() == f"dipe models: error: denied: {tmp_path / 'out' / 'depth.png'}"
+
+
+def test_a_file_in_the_way_of_an_output_folder_is_named(tmp_path):
+    """Path.mkdir said only "[Errno 17] File exists"; the error now says which part of the path is a file."""
+    blocker = tmp_path / "runs"
+    blocker.write_text("not a folder")
+    deep = blocker / "a" / "b"
+    with pytest.raises(NotADirectoryError, match=rf"^cannot make the folder {deep}: {blocker} is a file$"):
+        atomic_write_text(blocker / "a" / "b" / "x.txt", "x")
+    assert blocker.read_text() == "not a folder"
+    with pytest.raises(NotADirectoryError, match=rf"^cannot make the folder {blocker}: {blocker} is a file$"):
+        make_folder(blocker)  # the video cache's folder itself
+    assert make_folder(tmp_path / "new" / "deeper").is_dir()

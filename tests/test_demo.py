@@ -54,6 +54,27 @@ def test_output_folder_that_is_a_file(tmp_path, capsys):
     assert "file" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("seed", ["-5", str(2**32)])
+def test_a_seed_numpy_refuses_is_named_before_any_data_or_folder(tmp_path, capsys, seed):
+    """--seed -5 generated the benchmark, then stopped in training on numpy's "-5 is not in bounds"."""
+    out = tmp_path / "out"
+    assert main(["demo", "--seed", seed, "--out", str(out)]) == 2
+    assert f"--seed: {seed} is out of range; seeds are integers from 0 to 4294967295" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["ablate", "--seeds", f"0,{seed}", "--out", str(out)]) == 2
+    assert f"--seeds: {seed} is out of range" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["demo", "ablate"])
+def test_a_data_file_is_refused_before_the_output_folder_is_made(tmp_path, capsys, command):
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "out"
+    assert main([command, "--data", str(tmp_path / "afile"), "--out", str(out)]) == 2
+    assert f"--data {tmp_path / 'afile'} is not a folder" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc")
 def test_unwritable_output_folder_is_a_clear_error(capsys):
     # /proc refuses new folders even for root, where file permissions would not.

@@ -112,6 +112,27 @@ def test_pred_disps_with_nan_fail_by_map_before_any_image_is_scored(tmp_path, fo
                  "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
     assert "predicted disparities: map 4 has 6 negative values" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    disps[4] = 0.0  # an array never filled in: every pixel would be clamped "far" and scored as a constant
+    np.save(bad, disps)
+    assert main(["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
+                 "--out", str(tmp_path / "o"), "--pred-disps", str(bad)]) == 2
+    assert "predicted disparities: map 4 is all zero" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_pred_disps_npz_archive_and_infinite_cap_are_named(tmp_path, folder_data, capsys):
+    base = ["evaluate", "depth", "--dataset", "folder", "--data", str(folder_data), "--split", "test",
+            "--out", str(tmp_path / "o")]
+    archive = tmp_path / "disps.npz"
+    np.savez(archive, pred=np.full((5, 64, 96), 0.1, np.float32), extra=np.zeros(2))
+    assert main([*base, "--pred-disps", str(archive)]) == 2
+    err = capsys.readouterr().err
+    assert f"{archive}: an .npz archive (pred, extra)" in err and "shape None" not in err
+    ok = tmp_path / "ok.npy"
+    np.save(ok, np.full((5, 64, 96), 0.1, np.float32))
+    assert main([*base, "--pred-disps", str(ok), "--cap", "inf"]) == 2
+    assert "max_depth < inf, got 0.001, inf" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_save_pred_disps_to_a_folder_fails_before_the_evaluation(tmp_path, folder_data, monkeypatch, capsys):

@@ -305,3 +305,7 @@ def test_improved_ground_truth_png(tmp_path):
         tmp_path, tmp_path / "one.txt", depth="improved", improved_root=tmp_path / "depth_benchmark"
     )[0]
     assert s.depth[0, 3, 4] == pytest.approx(12.5) and (s.depth > 0).sum() == 1
+    Image.fromarray(np.zeros((H + 2, W), np.uint16)).save(gt_dir / "0000000001.png")  # another camera's size
+    wrong = rf"0000000001.png: ground truth is {W}x{H + 2}, the calibration's image {W}x{H}"
+    with pytest.raises(ValueError, match=wrong):
+        KittiRawDataset(tmp_path, tmp_path / "one.txt", depth="improved", improved_root=tmp_path / "depth_benchmark")[0]

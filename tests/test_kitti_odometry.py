@@ -50,6 +50,17 @@ def test_fixture_greyscale_and_colour(tmp_path):
     assert c.poses[0, 0, 3] == pytest.approx(-0.06)
 
 
+def test_a_sequence_with_too_few_frames_names_its_folder(tmp_path):
+    _fixture(tmp_path, n=2)
+    folder = tmp_path / "sequences" / "03" / "image_0"
+    with pytest.raises(ValueError, match=rf"^{folder}: 2 PNG frames, fewer than the 3 one sample"):
+        KittiOdometryDataset(tmp_path, "03", offsets=(0, -1, 1), camera=0)
+    for png in folder.glob("*.png"):
+        png.unlink()
+    with pytest.raises(ValueError, match=rf"^{folder}: 0 PNG frames"):
+        KittiOdometryDataset(tmp_path, sequences=[3], offsets=(0, 1), camera=0)
+
+
 def test_poses_of_a_strided_video_and_too_few_lines():
     poses = np.tile(np.eye(4), (7, 1, 1))
     poses[:, 0, 3] = np.arange(7)  # pose k sits at x = k

@@ -16,7 +16,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["LOW_SPACE", "atomic_folder", "atomic_write", "atomic_write_bytes", "atomic_write_text", "disk_full_error"]
+__all__ = [
+    "LOW_SPACE",
+    "atomic_folder",
+    "atomic_write",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "disk_full_error",
+    "make_folder",
+]
 
 LOW_SPACE = 64 * 2**20  # bytes free after a failed write below which the disk is taken to be full
 
@@ -54,6 +62,18 @@ def _fail(path: Path, exc: BaseException, remove: Callable[[], None]) -> None:
         raise full from exc
 
 
+def make_folder(folder: str | Path) -> Path:
+    """``mkdir -p``, but a file standing where a folder must be is named ("[Errno 17] File exists" was all
+    ``Path.mkdir`` said, without saying which part of the path)."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), folder)
+        raise NotADirectoryError(f"cannot make the folder {folder}: {blocker} is a file") from None
+    return folder
+
+
 def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = False) -> None:
     """Call ``write(tmp)`` for a temporary file beside ``path``, then rename it over ``path``.
 
@@ -61,7 +81,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None], fsync: bool = 
     an ordinary new file (``mkstemp`` would leave 0600).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(path.parent)
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp = Path(name)

@@ -36,7 +36,14 @@ from dipe.apps.pipeline.ablation_report import (
     main_table,
     reading,
 )
-from dipe.apps.pipeline.checks import check_budget, check_max_images, check_steps, check_writable_folder, parse_seeds
+from dipe.apps.pipeline.checks import (
+    check_budget,
+    check_data_folder,
+    check_max_images,
+    check_steps,
+    check_writable_folder,
+    parse_seeds,
+)
 from dipe.apps.pipeline.diagnostics import (
     CORRECT_WITHIN,
     MAX_TARGETS,
@@ -136,6 +143,7 @@ def run_ablation(options: AblationOptions, printer: Printer = print, command: st
     check_steps(options.steps)
     check_max_images(options.eval_max_images)
     seeds = parse_seeds(options.seeds)
+    check_data_folder(options.data)
     device = resolve_device(options.device)
     names = parse_variants(options.variants)
     if options.config is not None and not options.config.is_file():

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from dipe.atomic import atomic_write, atomic_write_text
+from dipe.atomic import atomic_write, atomic_write_text, make_folder
 from dipe.data.check import DataCheck, check_data
 from dipe.data.measure import EXPOSURE_JUMP, NEAR_STATIC_MOTION, STATIC_MOTION
 
@@ -70,7 +70,7 @@ def write_check(report: DataCheck, out: str | Path) -> dict[str, Path]:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out must be a folder: {out}")
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     files = {"md": out / "check.md", "json": out / "check.json", "png": out / "motion.png"}
     atomic_write_text(files["md"], report.markdown())
     atomic_write_text(files["json"], json.dumps(report.to_dict(), indent=1) + "\n")

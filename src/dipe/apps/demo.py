@@ -33,7 +33,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dipe.apps.pipeline.checks import check_cap, check_max_images, check_steps, check_writable_folder
+from dipe.apps.pipeline.checks import (
+    check_cap,
+    check_data_folder,
+    check_max_images,
+    check_seed,
+    check_steps,
+    check_writable_folder,
+)
 from dipe.apps.pipeline.data import prepare_data
 from dipe.apps.pipeline.demo_report import (
     build_report,
@@ -144,6 +151,8 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     cap_s = check_cap(options.minutes)
     steps = -1 if options.steps is None else check_steps(options.steps)
     check_max_images(options.eval_max_images)
+    check_seed(options.seed)
+    check_data_folder(options.data)
     device = resolve_device(options.device)
     if options.overrides and options.preset in TRAINING_PRESETS:
         from dipe.config import load_config
@@ -155,10 +164,7 @@ def run_demo(options: DemoOptions, printer: Printer = print, command: str = "dip
     out = check_writable_folder(options.out)
     explicit = options.data is not None
     data_dir = options.data if explicit else out / "data"
-    if explicit and data_dir.exists():
-        if not data_dir.is_dir():
-            raise NotADirectoryError(f"--data {data_dir} is not a folder")
-    elif explicit:
+    if explicit and not data_dir.exists():
         check_writable_folder(data_dir, "data folder")
     for name in REPORT_FILES:
         (out / name).unlink(missing_ok=True)

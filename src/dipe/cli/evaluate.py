@@ -175,8 +175,14 @@ def _load_pred_disps(path: Path):
         disps = np.load(path, allow_pickle=False, mmap_mode="r")
     except (ValueError, OSError) as exc:
         raise ValueError(f"{path}: not a .npy array of disparities ({exc})") from None
-    if not isinstance(disps, np.ndarray) or disps.ndim != 3:
-        raise ValueError(f"{path}: expected disparities [N, H, W], got shape {getattr(disps, 'shape', None)}")
+    if not isinstance(disps, np.ndarray):  # an .npz archive: name what it holds rather than "shape None"
+        names = ", ".join(disps.files) or "no arrays"
+        disps.close()
+        raise ValueError(
+            f"{path}: an .npz archive ({names}); expected one .npy array of disparities [N, H, W] (numpy.save)"
+        )
+    if disps.ndim != 3:
+        raise ValueError(f"{path}: expected disparities [N, H, W], got shape {disps.shape}")
     return disps
 
 

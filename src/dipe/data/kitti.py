@@ -195,7 +195,14 @@ class KittiRawDataset(Dataset):
             return torch.from_numpy(depth)[None]
         if self.depth_source == "improved":
             png = improved_depth_path(self.root, e.folder, e.frame, cam, self.improved_root)
-            return torch.from_numpy(read_depth_png(png))[None]
+            depth = read_depth_png(png)
+            W, H = self.calib(e.folder).image_size[cam]
+            if depth.shape != (H, W):  # scored as it is, it would be resized onto another image's geometry
+                raise ValueError(
+                    f"{png}: ground truth is {depth.shape[1]}x{depth.shape[0]}, the calibration's image "
+                    f"{W}x{H}; is it from another drive or camera?"
+                )
+            return torch.from_numpy(depth)[None]
         return None
 
     def __getitem__(self, index: int) -> Sample:

@@ -111,6 +111,10 @@ class KittiOdometryDataset(Dataset):
             if not d.is_dir():
                 raise FileNotFoundError(f"frame folder not found: {d}")
             n = len(list(d.glob("*.png")))
+            if n < hi - lo + 1:  # name the folder, not only the sequence number
+                raise ValueError(
+                    f"{d}: {n} PNG frames, fewer than the {hi - lo + 1} one sample with offsets {self.offsets} needs"
+                )
             out += [OdometryFrame(seq, i, self.camera) for i in range(-lo, n - hi)]
         return out
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dipe.atomic import atomic_folder
+from dipe.atomic import atomic_folder, make_folder
 from dipe.data.folder import FolderDataset, check_size
 from dipe.data.measure import FrameMeasures, Measurer
 
@@ -195,7 +195,7 @@ def decode_video(path: str | Path, cache: str | Path | None = None, stride: int 
     found = _load_manifest(folder, path, stride) if folder.is_dir() else None
     if found is not None:
         return found
-    cache.mkdir(parents=True, exist_ok=True)
+    make_folder(cache)
     from filelock import FileLock
 
     # Processes decoding the same video at once (fits of several seeds) take turns: without the lock the

@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from dipe.atomic import make_folder
 from dipe.data.sample import Sample
 from dipe.evaluation.metrics import (
     DEPTH_METRICS,
@@ -100,8 +101,11 @@ class DepthOptions:
     def __post_init__(self) -> None:
         if self.crop not in ("garg", "eigen", "none"):
             raise ValueError(f"crop must be 'garg', 'eigen' or 'none', got {self.crop!r}")
-        if not 0 < self.min_depth < self.max_depth:
-            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if not (0 < self.min_depth < self.max_depth and np.isfinite(self.max_depth)):  # an inf cap caps nothing
+            raise ValueError(
+                f"need 0 < min_depth < max_depth < inf, got {self.min_depth}, {self.max_depth} "
+                "(for no practical cap give a large number, e.g. 1000)"
+            )
         if not (np.isfinite(self.fixed_scale) and self.fixed_scale > 0):
             raise ValueError(f"fixed_scale must be a positive number, got {self.fixed_scale}")
         if self.batch_size < 1:
@@ -184,7 +188,7 @@ class DepthReport:
     def write(self, out_dir: str | Path) -> None:
         """``metrics.json``, ``metrics.md`` and ``per_image.csv`` (each written atomically)."""
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        make_folder(out)
         write_json(out / "metrics.json", self.to_dict())
         atomic_write_text(out / "metrics.md", self.markdown())
         write_csv(
@@ -400,6 +404,8 @@ def _check_pred_disps(pred_disps: np.ndarray, samples: Iterable[Sample], options
     for i in range(len(pred_disps)):  # map by map (a memory-mapped file stays on disk), before any ground truth
         if not np.all(np.isfinite(pred_disps[i])):
             raise ValueError(f"predicted disparities: map {i} contains NaN or inf")
+        if not np.any(pred_disps[i] > 0):  # every pixel "far": an unfilled array, not a prediction
+            raise ValueError(f"predicted disparities: map {i} is all zero (no depth anywhere)")
         negative = int(np.count_nonzero(pred_disps[i] < 0))
         if negative:  # depth = 1/disparity: a negative one is no depth (zero stays "far", clamped to max_depth)
             raise ValueError(

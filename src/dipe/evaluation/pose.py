@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dipe.atomic import make_folder
 from dipe.evaluation.metrics import kitti_segment_errors, trajectory_distances, umeyama_alignment
 from dipe.evaluation.report import atomic_write_text, markdown_table, write_json
 from dipe.evaluation.snippets import _relative, chain_relative_poses, snippet_ates, snippet_windows
@@ -227,7 +228,7 @@ class PoseReport:
 
     def write(self, out_dir: str | Path, plot: bool = True) -> None:
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        make_folder(out)
         write_json(out / "metrics.json", self.to_dict())
         atomic_write_text(out / "metrics.md", self.markdown())
         lines = [" ".join(f"{v:.9e}" for v in T[:3, :4].reshape(-1)) for T in self.pred_poses]

@@ -12,6 +12,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from dipe.atomic import make_folder
+
 __all__ = ["find_chromium", "screenshot"]
 
 _NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome")
@@ -48,7 +50,7 @@ def screenshot(
     html_path, png_path = Path(html_path).resolve(), Path(png_path)
     if not html_path.is_file():
         raise FileNotFoundError(f"report not found: {html_path}")
-    png_path.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(png_path.parent)
     with tempfile.TemporaryDirectory(prefix="dipe-chromium-") as profile:
         tmp_png = Path(profile) / "shot.png"
         cmd = [

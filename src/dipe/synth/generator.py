@@ -21,6 +21,7 @@ import torch
 from PIL import Image
 
 from dipe import __version__
+from dipe.atomic import make_folder
 from dipe.data.calib import write_calib, write_poses
 from dipe.data.synth import DEPTH_SCALE, write_depth_png
 from dipe.geometry import intrinsics_to_integer_centres
@@ -157,7 +158,7 @@ def _prepare_output(out: Path, overwrite: bool) -> None:
                 shutil.rmtree(p)
             else:
                 p.unlink()
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
 
 
 def _aggregate(per_frame: list[dict]) -> dict:

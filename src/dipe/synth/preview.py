@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dipe.atomic import make_folder
 from dipe.data.synth import read_depth_png, read_image_png, read_motion_png
 
 # label colours: static (none), same-direction (blue), oncoming (red), other mover (yellow)
@@ -87,7 +88,7 @@ def make_preview(root: str | Path, out: str | Path, count: int = 4) -> Path:
         axes[0, col].set_title(title, fontsize=9)
     fig.tight_layout(pad=0.3)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(out.parent)
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
@@ -114,7 +115,7 @@ def make_depth_histogram(root: str | Path, out: str | Path) -> Path:
     ax.set_title(f"{meta['width']}x{meta['height']}, {meta['statistics']['all']['frames']} frames", fontsize=9)
     fig.tight_layout()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(out.parent)
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out

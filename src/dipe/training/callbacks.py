@@ -19,7 +19,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from dipe.atomic import atomic_write, atomic_write_bytes
+from dipe.atomic import atomic_write, atomic_write_bytes, make_folder
 from dipe.data.sample import collate
 from dipe.training.checkpoints import AtomicCheckpointIO, AtomicModelCheckpoint, FinalCheckpoint
 from dipe.training.progress import RunClock, StepProgressBar, TimeCap
@@ -103,7 +103,7 @@ class MetricsFile(L.Callback):
 
     @rank_zero_only
     def _write(self, row: dict[str, Any]) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_folder(self.path.parent)
         with open(self.path, "a") as f:
             f.write(json.dumps(row) + "\n")
 
@@ -245,7 +245,7 @@ class ErrorHistograms(L.Callback):
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        self.figure_dir.mkdir(parents=True, exist_ok=True)
+        make_folder(self.figure_dir)
         centres = 0.5 * (self.edges[1:] + self.edges[:-1])
         width = self.edges[1] - self.edges[0]
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)

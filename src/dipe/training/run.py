@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from dipe.atomic import make_folder
 from dipe.config import RunConfig, parse_keep_checkpoints, parse_max_time, save_config
 from dipe.training.plan import RunPlan, plan_run, resolve_resume
 from dipe.training.progress import RunClock, StopRecord
@@ -117,7 +118,7 @@ def prepare_run_folder(plan: RunPlan) -> Path:
     from dipe.training.data import write_split
 
     run_dir = plan.run_dir
-    run_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(run_dir)
     save_config(plan.config, run_dir / "config.yaml")
     write_split(plan.datasets, run_dir)  # video data: which frames train and which validate
     return run_dir

@@ -9,7 +9,17 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["check_budget", "check_cap", "check_max_images", "check_steps", "check_writable_folder", "parse_seeds"]
+__all__ = [
+    "MAX_SEED",
+    "check_budget",
+    "check_cap",
+    "check_data_folder",
+    "check_max_images",
+    "check_seed",
+    "check_steps",
+    "check_writable_folder",
+    "parse_seeds",
+]
 
 
 def check_budget(minutes: float) -> float:
@@ -48,6 +58,22 @@ def check_max_images(n: int) -> int:
     return n
 
 
+MAX_SEED = 2**32 - 1  # numpy's generators take seeds in [0, 2^32 - 1]
+
+
+def check_seed(seed: int, option: str = "--seed") -> int:
+    """A training seed numpy and torch both accept; said before any data is generated, not by numpy after."""
+    if not 0 <= seed <= MAX_SEED:
+        raise ValueError(f"{option}: {seed} is out of range; seeds are integers from 0 to {MAX_SEED}")
+    return seed
+
+
+def check_data_folder(data: Path | None) -> None:
+    """An explicit benchmark folder that is a file is refused before the output folder is made."""
+    if data is not None and data.exists() and not data.is_dir():
+        raise NotADirectoryError(f"--data {data} is not a folder")
+
+
 def parse_seeds(text: str | Sequence[int]) -> list[int]:
     """``"0,1,2"`` -> ``[0, 1, 2]``; empty, repeated or non-integer seeds are an error."""
     items = [s.strip() for s in text.split(",")] if isinstance(text, str) else list(text)
@@ -61,9 +87,7 @@ def parse_seeds(text: str | Sequence[int]) -> list[int]:
             seed = int(s) if not isinstance(s, str) else int(s, 10)
         except (TypeError, ValueError):
             raise ValueError(f"--seeds: {s!r} is not an integer seed") from None
-        if seed < 0:
-            raise ValueError(f"--seeds: {seed} is negative; seeds are integers >= 0")
-        seeds.append(seed)
+        seeds.append(check_seed(seed, "--seeds"))
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds: {','.join(map(str, seeds))} names a seed twice")
     return seeds

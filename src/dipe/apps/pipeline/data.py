@@ -7,6 +7,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from dipe.atomic import make_folder
+
 if TYPE_CHECKING:
     from dipe.synth import SynthConfig
 
@@ -41,7 +43,7 @@ def prepare_data(
     if _reusable(data_dir, config, explicit):
         printer(f"data: reusing the synthetic benchmark in {data_dir}")
         return data_dir, False
-    data_dir.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(data_dir.parent)
     with FileLock(str(data_dir.parent / f".{data_dir.name}.lock")):
         if _reusable(data_dir, config, explicit):  # another process generated it while this one waited
             printer(f"data: reusing the synthetic benchmark in {data_dir}")

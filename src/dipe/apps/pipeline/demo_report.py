@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from dipe.apps.pipeline.diagnostics_tables import mask_class_table, mask_depth_table
+from dipe.atomic import make_folder
 from dipe.evaluation.metrics import DEPTH_METRICS
 from dipe.training.progress import full_run_estimate
 
@@ -228,7 +229,7 @@ def write_figures(out: Path, train_dir: Path, evaluation: Any) -> dict[str, str]
     from dipe.report import figures
 
     fig_dir = out / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(fig_dir)
     made: dict[str, str] = {}
     if evaluation.grid:
         figures.picture_grid(evaluation.grid, fig_dir / "masks_oncoming.png")

@@ -14,6 +14,7 @@ from dipe.apps.pipeline.checks import check_budget
 from dipe.apps.pipeline.data import prepare_data
 from dipe.apps.pipeline.presets import Variant, demo_config, time_cap
 from dipe.apps.pipeline.train import settings_fingerprint
+from dipe.atomic import make_folder
 from dipe.evaluation.report import write_json
 
 if TYPE_CHECKING:
@@ -114,7 +115,7 @@ def reuse_or_reset(run_root: Path, fingerprint: str, printer: Printer) -> dict[s
             shutil.rmtree(run_root)
     elif run_root.exists():
         shutil.rmtree(run_root)  # no settings file: not a run this command can vouch for
-    run_root.mkdir(parents=True, exist_ok=True)
+    make_folder(run_root)
     write_json(settings, {"fingerprint": fingerprint})
     result = run_root / "result.json"
     if result.is_file():

@@ -26,6 +26,7 @@ from dipe.apps.predict.inputs import InputError, InputItem, collect_inputs, fram
 from dipe.apps.predict.outputs import VideoWriter, save_npy, save_png, write_trajectory
 from dipe.apps.predict.pointcloud import depth_to_points, read_ply, write_ply
 from dipe.apps.predict.report import FailedInput, FrameResult, PredictReport, VideoResult
+from dipe.atomic import make_folder
 from dipe.data.check_geometry import reduce_frame
 from dipe.data.folder import resize_image
 from dipe.inference import DepthModel, infer_disparities, lengths_from_depth, relative_poses
@@ -306,7 +307,7 @@ def predict_inputs(
     items = collect_inputs(inputs)
     out = Path(out)
     created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     warn = warn or (lambda msg: print(msg, file=sys.stderr))
     if any(i.kind == "video" for i in items) and side_by_side:
         try:
