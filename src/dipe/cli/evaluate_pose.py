@@ -10,6 +10,15 @@ from dipe.cli.overrides import overrides_of
 __all__ = ["run_pose"]
 
 
+def _frames_and_K(seq):
+    """A frame sequence's image files and pixel intrinsics at their full size, for two-view geometry."""
+    from dipe.data.folder import image_size
+    from dipe.evaluation.two_view_reference import K_pixels_from_norm
+
+    images = list(seq.frames)
+    return images, K_pixels_from_norm(seq.K_norm, *image_size(images[0]))
+
+
 def run_pose(args: argparse.Namespace) -> int:
     """``dipe evaluate pose`` (its options are registered in :mod:`dipe.cli.evaluate`)."""
     from dipe.data.calib import poses_of_frames, read_poses
@@ -63,13 +72,7 @@ def run_pose(args: argparse.Namespace) -> int:
             K_known = False
         gt = poses_of_frames(poses, dataset.videos[0].indices, args.poses, args.data)
         frames = TargetFrames(dataset)
-        images, K_pixels = None, None
-        if K_known:
-            from dipe.data.folder import image_size
-            from dipe.evaluation.two_view_reference import K_pixels_from_norm
-
-            images = list(dataset.sequences[0].frames)
-            K_pixels = K_pixels_from_norm(dataset.sequences[0].K_norm, *image_size(images[0]))
+        images, K_pixels = _frames_and_K(dataset.sequences[0]) if K_known else (None, None)
     elif args.dataset == "kitti_odom":
         from dipe.data.kitti_odometry import KittiOdometryDataset
 
@@ -100,11 +103,7 @@ def run_pose(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"no ground-truth poses: {seq.folder / 'poses.txt'}")
         gt = seq.poses
         frames = TargetFrames(dataset)
-        from dipe.data.folder import image_size
-        from dipe.evaluation.two_view_reference import K_pixels_from_norm
-
-        images = list(seq.frames)
-        K_pixels = K_pixels_from_norm(seq.K_norm, *image_size(images[0]))
+        images, K_pixels = _frames_and_K(seq)
     two_view = None
     if args.two_view and images is None:
         print(f"two-view reference skipped: no intrinsics for {args.data} (a calib.txt beside it gives them)")
