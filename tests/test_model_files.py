@@ -123,6 +123,32 @@ def test_refusal_names_what_was_refused(tmp_path, checkpoint):
         read_training_checkpoint(files[0])
 
 
+def test_a_file_torch_did_not_write_is_named_as_such(tmp_path, checkpoint):
+    """Text, noise, an empty file or a bare pickle are told apart from a damaged torch file, in one line;
+    the unpickler's own words for them ("KeyError: 101", "Unsupported operand 227") are not the message."""
+    from dipe.models.checkpoint import safe_torch_load
+
+    whole = checkpoint.read_bytes()
+    cases = {
+        "text.ckpt": (b"hello world\n", "not a file torch saved"),
+        "noise.ckpt": (bytes(range(256)) * 3, "not a file torch saved"),
+        "empty.ckpt": (b"", "not a file torch saved (neither a zip archive nor torch's legacy format; empty)"),
+        "bare_pickle.ckpt": (pickle.dumps({"dipe_config": {}, "state_dict": {}}), "not a file torch saved"),
+        "truncated.ckpt": (whole[: len(whole) // 2], "(truncated or damaged?)"),
+    }
+    for name, (content, expected) in cases.items():
+        path = tmp_path / name
+        path.write_bytes(content)
+        with pytest.raises(ValueError) as info:
+            read_training_checkpoint(path)
+        message = str(info.value)
+        assert message.startswith(f"{path}: not a readable checkpoint") and expected in message, message
+        assert "\n" not in message and "KeyError" not in message and "operand" not in message, message
+    legacy = tmp_path / "legacy.pt"  # torch's pre-1.6 format is still a torch file, and loads
+    torch.save({"w": torch.arange(3.0)}, legacy, _use_new_zipfile_serialization=False)
+    assert torch.equal(safe_torch_load(legacy, "weight file")["w"], torch.arange(3.0))
+
+
 def test_real_checkpoint_reads_as_plain_data(checkpoint):
     ckpt = read_training_checkpoint(checkpoint)
     assert ckpt.config["data"]["height"] == 64 and ckpt.epoch == 0 and ckpt.global_step == 0

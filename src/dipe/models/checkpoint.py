@@ -20,6 +20,7 @@ import os
 import pickle
 import re
 import warnings
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,10 +83,32 @@ def _refusal(exc: BaseException) -> str:
     return first[:200]
 
 
+# The first bytes of torch's pre-1.6 format: a protocol-2 pickle of its magic number (zip archives start "PK").
+_LEGACY_TORCH_HEAD = b"\x80\x02\x8a\nl\xfc\x9cF\xf9 j\xa8P\x19"
+
+
+def _is_torch_file(path: Path) -> bool:
+    """Whether the first bytes are what ``torch.save`` writes: a zip archive's or the legacy pickle's."""
+    with open(path, "rb") as f:
+        head = f.read(len(_LEGACY_TORCH_HEAD))
+    return head.startswith(b"PK\x03\x04") or head == _LEGACY_TORCH_HEAD
+
+
+def _first_sentence(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text.split(". ")[0][:200]
+
+
 def safe_torch_load(path: Path, what: str) -> Any:
     """``torch.load(weights_only=True)`` with one-line errors naming the file."""
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
+    if not _is_torch_file(path):  # the unpickler's own words for these ("KeyError: 101") say nothing
+        size = path.stat().st_size
+        raise ValueError(
+            f"{path}: not a readable {what}: not a file torch saved (neither a zip archive nor torch's legacy "
+            f"format; {'empty' if size == 0 else f'{size} bytes'})"
+        )
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Detected pickle protocol")  # plain pickles: refused anyway
@@ -98,7 +121,8 @@ def safe_torch_load(path: Path, what: str) -> Any:
             f"could run code when loaded ({_refusal(exc)}); only load checkpoints you made"
         ) from None
     except Exception as exc:  # noqa: BLE001 - zip, EOF, runtime errors: all mean "not readable"
-        raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__}: {_refusal(exc)})") from None
+        damaged = " (truncated or damaged?)" if not zipfile.is_zipfile(path) or "zip archive" in str(exc) else ""
+        raise ValueError(f"{path}: not a readable {what}{damaged}: {_first_sentence(exc)}") from None
 
 
 def read_training_checkpoint(path: str | os.PathLike) -> TrainingCheckpoint:
