@@ -27,14 +27,18 @@ def test_a_parked_camera_stops_before_training_with_the_reason(tmp_path, capsys)
 
 
 def test_a_negative_or_nan_sparse_depth_weight_is_refused_before_anything_runs(tmp_path, capsys):
+    clip = tmp_path / "clip.mp4"
+    clip.write_bytes(b"never read: the options are refused first")
     for bad in ("-1", "nan"):
-        assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--sparse-depth", bad]) == 2
+        assert main(["fit", str(clip), "--out", str(tmp_path / "fit"), "--sparse-depth", bad]) == 2
         assert "--sparse-depth must be a weight >= 0" in capsys.readouterr().err
     for bad in ("0", "nan", "inf"):
-        assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--minutes", bad]) == 2
+        assert main(["fit", str(clip), "--out", str(tmp_path / "fit"), "--minutes", bad]) == 2
         assert "--minutes must be a positive number of minutes" in capsys.readouterr().err
-    assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit"), "--teacher", "nan"]) == 2
+    assert main(["fit", str(clip), "--out", str(tmp_path / "fit"), "--teacher", "nan"]) == 2
     assert "'objective.pose_teacher_weight' must be a finite number, got nan" in capsys.readouterr().err
+    assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "fit")]) == 2
+    assert f"video not found: {tmp_path / 'none.mp4'}" in capsys.readouterr().err
     assert not (tmp_path / "fit").exists()
 
 
@@ -54,9 +58,11 @@ def test_a_bad_start_is_refused_before_the_clip_is_read(tmp_path, capsys):
     junk = tmp_path / "junk.ckpt"
     junk.write_bytes(b"not a checkpoint")
     out = tmp_path / "fit"
-    assert main(["fit", str(tmp_path / "none.mp4"), "--out", str(out), "--init", str(junk)]) == 2
+    clip = tmp_path / "clip.mp4"
+    clip.write_bytes(b"never read: the start is refused first")
+    assert main(["fit", str(clip), "--out", str(out), "--init", str(junk)]) == 2
     err = capsys.readouterr().err
-    assert f"model.init_from: {junk}: not a readable checkpoint" in err and "video not found" not in err
+    assert f"model.init_from: {junk}: not a readable checkpoint" in err and "not a video" not in err
     assert not out.exists()
 
 

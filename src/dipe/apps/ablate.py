@@ -54,7 +54,15 @@ from dipe.apps.pipeline.diagnostics import (
 )
 from dipe.apps.pipeline.evaluate import evaluate_run
 from dipe.apps.pipeline.memory import PeakMemory
-from dipe.apps.pipeline.presets import DEFAULT_VARIANTS, TRAINING_PRESETS, load_variants, parse_variants
+from dipe.apps.pipeline.presets import (
+    ABLATE_MINUTES,
+    ABLATE_OUT,
+    ABLATE_STEPS,
+    DEFAULT_VARIANTS,
+    TRAINING_PRESETS,
+    load_variants,
+    parse_variants,
+)
 from dipe.apps.pipeline.results import SEED_KEY, VariantResult, check_same_settings, study_settings, variant_result
 from dipe.apps.pipeline.runs import data_root_of, reuse_or_reset, run_fingerprint, run_settings
 from dipe.apps.pipeline.train import train_stage
@@ -77,9 +85,9 @@ __all__ = [
     "run_dose_response",
 ]
 
-DEFAULT_STEPS = 500
-DEFAULT_MINUTES = 20.0
-DEFAULT_OUT = "runs/ablate"
+DEFAULT_STEPS = ABLATE_STEPS
+DEFAULT_MINUTES = ABLATE_MINUTES
+DEFAULT_OUT = ABLATE_OUT
 Printer = Callable[[str], None]
 
 

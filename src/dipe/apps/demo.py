@@ -58,7 +58,7 @@ from dipe.apps.pipeline.diagnostics import (
     removal_summary,
 )
 from dipe.apps.pipeline.evaluate import RunEvaluation, evaluate_run
-from dipe.apps.pipeline.presets import TRAINING_PRESETS, demo_config
+from dipe.apps.pipeline.presets import DEMO_OUT, TRAINING_PRESETS, demo_config
 from dipe.apps.pipeline.train import TrainingOutcome, train_stage
 from dipe.evaluation.report import write_json
 from dipe.system import describe_machine
@@ -66,7 +66,7 @@ from dipe.training.device import resolve_device
 
 __all__ = ["DEFAULT_OUT", "DemoOptions", "DemoResult", "run_demo"]
 
-DEFAULT_OUT = "runs/demo"
+DEFAULT_OUT = DEMO_OUT
 REPORT_FILES = ("report.html", "report.md", "metrics.json")
 
 Printer = Callable[[str], None]

@@ -9,7 +9,9 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    from dipe.apps.ablate import DEFAULT_MINUTES, DEFAULT_OUT, DEFAULT_STEPS
+    from dipe.apps.pipeline.presets import ABLATE_MINUTES as DEFAULT_MINUTES
+    from dipe.apps.pipeline.presets import ABLATE_OUT as DEFAULT_OUT
+    from dipe.apps.pipeline.presets import ABLATE_STEPS as DEFAULT_STEPS
     from dipe.apps.pipeline.presets import DEFAULT_VARIANTS, VARIANT_NAMES
     from dipe.cli.demo import add_run_options
 
@@ -88,19 +90,23 @@ def register(subparsers) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dipe.apps.ablate import DEFAULT_STEPS, AblationOptions, parse_traffic, run_ablation, run_dose_response
     from dipe.apps.pipeline.checks import check_budget, check_steps, parse_seeds
-    from dipe.apps.pipeline.presets import parse_variants
+    from dipe.apps.pipeline.presets import ABLATE_STEPS, parse_variants
     from dipe.cli.overrides import overrides_of
 
-    check_budget(args.minutes)
+    check_budget(args.minutes)  # the checks that need no torch come before it is loaded (seconds)
     if args.steps is not None:
         steps = check_steps(args.steps)
     else:
-        steps = args.max_steps if args.max_steps > 0 else DEFAULT_STEPS
+        steps = args.max_steps if args.max_steps > 0 else ABLATE_STEPS
     if args.seeds is not None and args.seed is not None:
         raise ValueError("give --seeds or --seed, not both")
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed or 0]
+    variants = parse_variants(args.variants)
+    init_seeds = None if args.init_seeds is None else _init_seeds(args.init_seeds)
+
+    from dipe.apps.ablate import AblationOptions, parse_traffic, run_ablation, run_dose_response
+
     overrides = overrides_of(args)
     # --synth.KEY VALUE: the generated benchmark's parameters; every other key: the run config
     synth_changes = {k.partition(".")[2]: v for k, v in overrides.items() if k.startswith("synth.")}
@@ -116,12 +122,12 @@ def _run(args: argparse.Namespace) -> int:
     options = AblationOptions(
         out=args.out,
         config=args.config,
-        variants=parse_variants(args.variants),
+        variants=variants,
         steps=steps,
         minutes=args.minutes,
         seeds=seeds,
         init=args.init,
-        init_seeds=None if args.init_seeds is None else _init_seeds(args.init_seeds),
+        init_seeds=init_seeds,
         data=args.data,
         device=args.device,
         preset=args.preset,

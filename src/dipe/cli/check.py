@@ -31,8 +31,12 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dipe.apps.check import run_check
     from dipe.cli import UserError
+
+    if args.config is None and args.data is not None and not Path(args.data).exists():
+        raise UserError(f"frame folder or video not found: {args.data}")  # before torch is loaded (seconds)
+
+    from dipe.apps.check import run_check
     from dipe.config import load_config
 
     overrides = overrides_of(args)

@@ -11,7 +11,7 @@ from dipe.cli.overrides import accept_overrides, overrides_of
 
 
 def register(subparsers) -> None:
-    from dipe.apps.demo import DEFAULT_OUT
+    from dipe.apps.pipeline.presets import DEMO_OUT as DEFAULT_OUT
 
     p = subparsers.add_parser(
         "demo",
@@ -73,13 +73,16 @@ def add_run_options(p: argparse.ArgumentParser, seed: bool = True) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from dipe.apps.demo import DemoOptions, run_demo
-    from dipe.apps.pipeline.checks import check_cap, check_steps
+    from dipe.apps.pipeline.checks import check_cap, check_seed, check_steps
 
-    check_cap(args.minutes)  # before anything is imported or created
+    check_cap(args.minutes)  # before torch is loaded (seconds) or anything is created
+    check_seed(args.seed)
     steps = check_steps(args.steps) if args.steps is not None else None
     if steps is None and args.max_steps != -1:
         steps = check_steps(args.max_steps)
+
+    from dipe.apps.demo import DemoOptions, run_demo
+
     options = DemoOptions(
         out=args.out,
         minutes=args.minutes,

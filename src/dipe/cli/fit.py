@@ -55,7 +55,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dipe.apps.fit import FitOptions, run_fit
     from dipe.cli import UserError
 
     if args.steps < 1:
@@ -64,7 +63,15 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--sparse-depth must be a weight >= 0, got {args.sparse_depth}")
     if args.minutes is not None and not 0 < args.minutes < 10**6:  # also NaN and inf
         raise UserError(f"--minutes must be a positive number of minutes, got {args.minutes}")
+    # The paths before torch is loaded (seconds); the library checks them again for its own callers.
+    if not args.clip.exists():
+        raise UserError(f"video not found: {args.clip}")
+    if args.poses is not None and not args.poses.is_file():
+        raise UserError(f"pose file not found: {args.poses}")
     out = args.out or Path("runs") / "fit" / (args.clip.stem or "clip")
+
+    from dipe.apps.fit import FitOptions, run_fit
+
     options = FitOptions(
         clip=args.clip, out=out, poses=args.poses, steps=args.steps, minutes=args.minutes, seed=args.seed,
         teacher=args.teacher, prior=args.prior, sparse_depth=args.sparse_depth, init=args.init, height=args.height,

@@ -17,7 +17,11 @@ from typing import Any
 from dipe.apps.pipeline.data import dataset_size
 
 __all__ = [
+    "ABLATE_MINUTES",
+    "ABLATE_OUT",
+    "ABLATE_STEPS",
     "DEFAULT_VARIANTS",
+    "DEMO_OUT",
     "DEMO_PRESET",
     "TRAINING_PRESETS",
     "VARIANT_NAMES",
@@ -31,6 +35,12 @@ __all__ = [
 ]
 
 DEMO_PRESET = "demo"
+# The commands' defaults live here, beside the presets, because the command line reads them to build its
+# help: this module loads no torch, so ``dipe --help`` and every command start without it.
+DEMO_OUT = "runs/demo"
+ABLATE_OUT = "runs/ablate"
+ABLATE_STEPS = 500
+ABLATE_MINUTES = 20.0
 # ``--preset`` -> the packaged training set-up for that size of synthetic benchmark.
 TRAINING_PRESETS = {"tiny": "demo_tiny", "demo": "demo", "full": "demo_full"}
 # Variant name -> the packaged config that defines it (its objective section).
