@@ -1,5 +1,6 @@
-"""The command line starts without torch: ``dipe --help``, every command's ``--help`` and the bad arguments
-that need no model are answered before torch, Lightning and matplotlib load (6-8 s on a 2-core CPU).
+"""The command line starts without torch: ``dipe --help``, every command's ``--help``, ``dipe models`` and the
+bad arguments that need no model are answered before torch, Lightning and matplotlib load (6-8 s on a 2-core
+CPU); and a closed pipe ends a command quietly.
 
 Each case runs in a fresh interpreter, since the test process has torch loaded already."""
 
@@ -60,3 +61,30 @@ def test_bad_arguments_are_refused_before_torch_loads(argv, message):
     rc, err = out["result"]
     assert rc == 2 and message in err and err.count("\n") == 1, err
     assert out["loaded"] == [], (argv, out["loaded"])
+
+
+def test_the_published_models_are_listed_without_torch():
+    out = _run_without_heavy_imports(
+        "from dipe.cli import main\n"
+        "text = io.StringIO()\n"
+        "with contextlib.redirect_stdout(text):\n"
+        "    rc = main(['models'])\n"
+        "result = [rc, text.getvalue()]"
+    )
+    rc, text = out["result"]
+    assert rc == 0 and "monodepth2/mono_640x192" in text and "licence:" in text
+    assert out["loaded"] == []
+
+
+def test_a_reader_that_closes_the_pipe_ends_the_command_without_a_traceback():
+    """``dipe models | head -1``: the listing stops where the reader left, with the shell's status for it."""
+    code = (
+        "import os, sys\n"
+        "read_end, write_end = os.pipe()\n"
+        "os.close(read_end)\n"  # the reader has gone before the first line
+        "os.dup2(write_end, 1)\n"
+        "from dipe.cli import main\n"
+        "sys.exit(main(['models']))\n"
+    )
+    proc = subprocess.run([sys.executable, "-u", "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 141 and proc.stderr == "", proc.stderr[-2000:]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import os
 import sys
 
 # Each module defines ``register(subparsers)``; a module that is absent is skipped.
@@ -66,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     except (UserError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as exc:
         print(f"dipe {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # ``dipe models | head``: the reader has gone, which is no error of the command
+        # Python flushes stdout again at exit; point it at /dev/null so that flush does not raise as well.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports a command that a closed pipe stopped
     except OSError as exc:
         if exc.errno not in _WRITE_ERRNOS:
             raise
