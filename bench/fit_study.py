@@ -1,0 +1,202 @@
+"""A `dipe fit` recipe over several seeds on one clip, in one command: the fits (some at a time, one thread
+each), the raw sample's depth of each (bench/video_depth_raw.py), and one table of mean ± sd beside the
+references, the form every fit table of docs/results.md takes.
+
+    python bench/fit_study.py --out runs/study_default [--seeds 0,1,2,3] [--parallel 2] [-- FIT OPTIONS]
+    python bench/fit_study.py --out runs/study_imagenet -- --model.pretrained imagenet    # online: the open lever
+
+Without ``--clip`` the clip is the shared KITTI 07 sample, written once as OUT/kitti07/drive07.mp4 with its
+poses (bench/video_from_kitti.py). Everything after ``--`` goes to every ``dipe fit`` as it is. Each seed's
+fit goes to OUT/seedK (its log OUT/seedK.log); a seed whose ``fit.json`` is there is reused, so the command
+continues after an interruption. The table goes to stdout, OUT/study.md and OUT/study.json:
+
+- poses: snippet ATE over all the clip's snippets and over its held-out tail, from each fit's own table;
+- the clip's held-out frames: depth AbsRel at points triangulated with the ground-truth poses (``dipe fit``);
+- the raw sample: depth AbsRel against its Velodyne (frames 21-39), skipped when the sample is absent;
+- the references' rows: constant velocity and two-view geometry for the poses, one depth for every pixel and
+  the row prior for depth. Compare a study only with one run on the same CPU kind (rounding moves a fit
+  about as far as a seed does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "bench"
+RAW_SAMPLE = ROOT.parent / "shared" / "data" / "kitti_raw_sample"
+COLUMNS = ["all snippets", "held-out tail", "the clip's held-out frames", "raw sample", "training (min)"]
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"comma-separated integers, got {text!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _env(threads: int) -> dict[str, str]:
+    src = str(ROOT / "src")
+    return {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", ""),
+            "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}  # fmt: skip
+
+
+def run_fits(commands: dict[int, list[str]], out: Path, parallel: int, threads: int) -> dict[int, int]:
+    """Each seed's command as a child process, ``parallel`` at once; their exit statuses."""
+    waiting, running, status = sorted(commands), {}, {}
+    while waiting or running:
+        while waiting and len(running) < parallel:
+            k = waiting.pop(0)
+            log = open(out / f"seed{k}.log", "w")  # noqa: SIM115 - closed when the child ends
+            running[k] = (subprocess.Popen(commands[k], stdout=log, stderr=subprocess.STDOUT, env=_env(threads)), log)
+            print(f"  seed {k}: started ({out / f'seed{k}.log'})", flush=True)
+        for k, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                log.close()
+                status[k] = proc.returncode
+                del running[k]
+                print(f"  seed {k}: {'done' if proc.returncode == 0 else f'failed ({proc.returncode})'}", flush=True)
+        time.sleep(0.5)
+    return status
+
+
+def _rows_by_name(fit: dict) -> dict[str, dict]:
+    return {r["frames"].split(" (")[0]: r for r in fit.get("pose") or []}
+
+
+def seed_row(fit: dict, raw: dict | None) -> dict[str, float | None]:
+    """One seed's figures from its fit.json and its raw-sample metrics.json (None where there are none)."""
+    rows = _rows_by_name(fit)
+    held = ((fit.get("depth_held_out") or {}).get("results") or {}).get("fitted depth network")
+    return {
+        "all snippets": rows["all frames"]["network"][0] if "all frames" in rows else None,
+        "held-out tail": rows["held-out tail"]["network"][0] if "held-out tail" in rows else None,
+        "the clip's held-out frames": held["abs_rel"] if held else None,
+        "raw sample": raw["abs_rel"] if raw else None,
+        "training (min)": fit["train_wall_s"] / 60,
+    }
+
+
+def reference_row(fit: dict, raw: dict | None, constant: dict | None) -> dict[str, str]:
+    """What a user would pick instead, in the same columns (the references do not depend on the seed)."""
+    rows = _rows_by_name(fit)
+    held = (fit.get("depth_held_out") or {}).get("results") or {}
+
+    def pose(name: str) -> str:
+        r = rows.get(name, {})
+        return " / ".join(f"{r[k][0]:.4f}" for k in ("constant velocity", "two-view geometry") if k in r) if r else ""
+
+    def depth(results: dict, row_prior: float | None) -> str:
+        parts = [f"{results['abs_rel']:.3f}"] if results else []
+        return " / ".join(parts + ([f"{row_prior:.3f}"] if row_prior is not None else []))
+
+    return {
+        "all snippets": pose("all frames"),
+        "held-out tail": pose("held-out tail"),
+        "the clip's held-out frames": depth(held.get("one depth for every pixel", {}),
+                                            held.get("row prior (training frames' points)", {}).get("abs_rel")),
+        "raw sample": depth(constant or {}, ((raw or {}).get("reference_row_mean") or {}).get("abs_rel")),
+        "training (min)": "",
+    }
+
+
+def _cell(values: list[float | None], digits: int) -> str:
+    got = [v for v in values if v is not None]
+    if not got:
+        return ""
+    if len(got) == 1:
+        return f"{got[0]:.{digits}f}"
+    return f"{statistics.mean(got):.{digits}f} ± {statistics.stdev(got):.{digits}f}"
+
+
+def study_table(per_seed: dict[int, dict], references: dict[str, str]) -> str:
+    digits = {"all snippets": 4, "held-out tail": 4, "the clip's held-out frames": 3, "raw sample": 3,
+              "training (min)": 1}  # fmt: skip
+    lines = ["| seed | " + " | ".join(COLUMNS) + " |", "| --- " * (len(COLUMNS) + 1) + "|"]
+    for k, row in sorted(per_seed.items()):
+        lines.append(f"| {k} | " + " | ".join(_cell([row[c]], digits[c]) for c in COLUMNS) + " |")
+    lines.append(f"| **mean ± sd ({len(per_seed)} seeds)** | "
+                 + " | ".join(_cell([r[c] for r in per_seed.values()], digits[c]) for c in COLUMNS) + " |")  # fmt: skip
+    lines.append("| references: constant velocity / two-view geometry (poses); one depth for every pixel / row "
+                 "prior (depth) | " + " | ".join(references[c] for c in COLUMNS) + " |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = "python bench/fit_study.py " + " ".join(argv)
+    extra = argv[argv.index("--") + 1 :] if "--" in argv else []
+    argv = argv[: argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--seeds", type=_seeds, default=[0, 1, 2, 3], help="comma-separated (default 0,1,2,3)")
+    p.add_argument("--parallel", type=int, default=2, help="fits at once (default 2, for 2 cores)")
+    p.add_argument("--threads", type=int, default=1, help="threads per fit (default 1)")
+    p.add_argument("--clip", type=Path, help="the clip (default: the shared KITTI 07 sample as an mp4)")
+    p.add_argument("--poses", type=Path, help="its ground-truth poses (KITTI format; default with the sample)")
+    p.add_argument("--raw", type=Path, default=RAW_SAMPLE, help="the KITTI raw sample for the raw-sample column")
+    args = p.parse_args(argv)
+    if args.parallel < 1 or args.threads < 1:
+        p.error("--parallel and --threads must be at least 1")
+    if (args.clip is None) != (args.poses is None):
+        p.error("give --clip and --poses together, or neither for the shared KITTI 07 sample")
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.clip is None:
+        folder = args.out / "kitti07"
+        args.clip, args.poses = folder / "drive07.mp4", folder / "drive07_poses.txt"
+        if not args.clip.is_file():
+            code = subprocess.run([sys.executable, str(BENCH / "video_from_kitti.py"), "--out", str(folder)]).returncode
+            if code != 0:
+                return code
+    for path in (args.clip, args.poses):
+        if not path.is_file():
+            p.error(f"not found: {path}")
+
+    commands = {
+        k: [sys.executable, "-m", "dipe", "fit", str(args.clip), "--poses", str(args.poses), "--out",
+            str(args.out / f"seed{k}"), "--seed", str(k), "--trainer.cpu_threads", str(args.threads), *extra]
+        for k in args.seeds if not (args.out / f"seed{k}" / "fit.json").is_file()
+    }  # fmt: skip
+    for k in sorted(set(args.seeds) - set(commands)):
+        print(f"  seed {k}: reusing {args.out / f'seed{k}' / 'fit.json'}")
+    failed = [k for k, code in run_fits(commands, args.out, args.parallel, args.threads).items() if code != 0]
+    if failed:
+        print(f"fit_study: seeds {failed} failed; see their logs in {args.out}", file=sys.stderr)
+        return 1
+
+    per_seed, raw, constant = {}, None, None
+    for k in args.seeds:
+        fit = json.loads((args.out / f"seed{k}" / "fit.json").read_text())
+        raw = None
+        if args.raw.is_dir():
+            scored = args.out / f"seed{k}" / "depth_raw"
+            if not (scored / "metrics.json").is_file():
+                ckpt = args.out / f"seed{k}" / "train" / "checkpoints" / "last.ckpt"
+                subprocess.run([sys.executable, str(BENCH / "video_depth_raw.py"), "--checkpoint", str(ckpt),
+                                "--data", str(args.raw), "--out", str(scored)], env=_env(2),
+                               stdout=subprocess.DEVNULL, check=True)  # fmt: skip
+            raw = json.loads((scored / "metrics.json").read_text())
+            constant = json.loads((scored / "constant.json").read_text())
+        per_seed[k] = seed_row(fit, raw)
+    if not args.raw.is_dir():
+        print(f"no raw sample at {args.raw}: the raw-sample column is left empty")
+    table = study_table(per_seed, reference_row(fit, raw, constant))
+    (args.out / "study.md").write_text(f"{command.strip()}\n\n{table}")
+    (args.out / "study.json").write_text(json.dumps({"fit options": extra, "seeds": per_seed}, indent=1) + "\n")
+    print(table, end="")
+    print(f"wrote {args.out / 'study.md'} and study.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
