@@ -11,7 +11,8 @@ fit goes to OUT/seedK (its log OUT/seedK.log); a seed whose ``fit.json`` is ther
 continues after an interruption. The table goes to stdout, OUT/study.md and OUT/study.json:
 
 - poses: snippet ATE over all the clip's snippets and over its held-out tail, from each fit's own table;
-- the clip's held-out frames: depth AbsRel at points triangulated with the ground-truth poses (``dipe fit``);
+- the clip's held-out frames: depth AbsRel at points triangulated with the ground-truth poses, as ``dipe fit``
+  scores them on the clip's own frames (bench/video_depth_tail.py scores the sample's PNG frames instead);
 - the raw sample: depth AbsRel against its Velodyne (frames 21-39), skipped when the sample is absent;
 - the references' rows: constant velocity and two-view geometry for the poses, one depth for every pixel and
   the row prior for depth. Compare a study only with one run on the same CPU kind (rounding moves a fit
