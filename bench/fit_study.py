@@ -183,9 +183,12 @@ def main(argv: list[str] | None = None) -> int:
             scored = args.out / f"seed{k}" / "depth_raw"
             if not (scored / "metrics.json").is_file():
                 ckpt = args.out / f"seed{k}" / "train" / "checkpoints" / "last.ckpt"
-                subprocess.run([sys.executable, str(BENCH / "video_depth_raw.py"), "--checkpoint", str(ckpt),
-                                "--data", str(args.raw), "--out", str(scored)], env=_env(2),
-                               stdout=subprocess.DEVNULL, check=True)  # fmt: skip
+                code = subprocess.run([sys.executable, str(BENCH / "video_depth_raw.py"), "--checkpoint", str(ckpt),
+                                       "--data", str(args.raw), "--out", str(scored)], env=_env(2),
+                                      stdout=subprocess.DEVNULL).returncode  # fmt: skip
+                if code != 0:
+                    print(f"fit_study: scoring seed {k} on the raw sample failed (its error is above)", file=sys.stderr)
+                    return 1
             raw = json.loads((scored / "metrics.json").read_text())
             constant = json.loads((scored / "constant.json").read_text())
         per_seed[k] = seed_row(fit, raw)

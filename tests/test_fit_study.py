@@ -5,6 +5,7 @@ references stand beside them, and a second run reuses the fits."""
 from __future__ import annotations
 
 import json
+import shutil
 import statistics
 import sys
 from pathlib import Path
@@ -69,3 +70,9 @@ def test_two_seeds_make_one_table_of_their_own_figures_beside_the_references(sha
     assert fit_study.main(argv) == 0
     again = capsys.readouterr().out
     assert "seed 0: reusing" in again and "seed 1: reusing" in again and "started" not in again
+    # A raw sample that cannot be scored stops the study with one line, not a traceback.
+    shutil.rmtree(out / "seed1" / "depth_raw")
+    (tmp_path / "no_raw_frames").mkdir()
+    bad = [*argv[: argv.index("--raw") + 1], str(tmp_path / "no_raw_frames"), *argv[argv.index("--raw") + 2 :]]
+    assert fit_study.main(bad) == 1
+    assert "scoring seed 1 on the raw sample failed" in capsys.readouterr().err
