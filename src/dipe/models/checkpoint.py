@@ -70,6 +70,11 @@ class TrainingCheckpoint:
     dipe_version: str = ""
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def _refusal(exc: BaseException) -> str:
     """torch's weights-only error spans many lines; keep the part that says what was refused."""
     text = str(exc)
@@ -79,8 +84,7 @@ def _refusal(exc: BaseException) -> str:
     m = re.search(r"Unsupported operand[^\n]*", text)
     if m:
         return m.group(0).strip().rstrip(".")
-    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
-    return first[:200]
+    return _first_line(exc)[:200]
 
 
 # The first bytes of torch's pre-1.6 format: a protocol-2 pickle of its magic number (zip archives start "PK").
@@ -95,8 +99,7 @@ def _is_torch_file(path: Path) -> bool:
 
 
 def _first_sentence(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return text.split(". ")[0][:200]
+    return _first_line(exc).split(". ")[0][:200]
 
 
 def safe_torch_load(path: Path, what: str) -> Any:
