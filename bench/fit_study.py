@@ -23,52 +23,28 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "bench"
+sys.path.insert(0, str(BENCH))
+
+from gpu_study import Job, run_jobs  # noqa: E402 - the bench's one runner of dipe children; it puts src/ on the path
+
+from dipe.apps.pipeline.checks import parse_seeds  # noqa: E402
+
 RAW_SAMPLE = ROOT.parent / "shared" / "data" / "kitti_raw_sample"
 COLUMNS = ["all snippets", "held-out tail", "the clip's held-out frames", "raw sample", "training (min)"]
 
 
 def _seeds(text: str) -> list[int]:
     try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"comma-separated integers, got {text!r}") from None
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"distinct seeds >= 0, got {text!r}")
-    return seeds
-
-
-def _env(threads: int) -> dict[str, str]:
-    src = str(ROOT / "src")
-    return {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", ""),
-            "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}  # fmt: skip
-
-
-def run_fits(commands: dict[int, list[str]], out: Path, parallel: int, threads: int) -> dict[int, int]:
-    """Each seed's command as a child process, ``parallel`` at once; their exit statuses."""
-    waiting, running, status = sorted(commands), {}, {}
-    while waiting or running:
-        while waiting and len(running) < parallel:
-            k = waiting.pop(0)
-            log = open(out / f"seed{k}.log", "w")  # noqa: SIM115 - closed when the child ends
-            running[k] = (subprocess.Popen(commands[k], stdout=log, stderr=subprocess.STDOUT, env=_env(threads)), log)
-            print(f"  seed {k}: started ({out / f'seed{k}.log'})", flush=True)
-        for k, (proc, log) in list(running.items()):
-            if proc.poll() is not None:
-                log.close()
-                status[k] = proc.returncode
-                del running[k]
-                print(f"  seed {k}: {'done' if proc.returncode == 0 else f'failed ({proc.returncode})'}", flush=True)
-        time.sleep(0.5)
-    return status
+        return parse_seeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--seeds: ")) from None
 
 
 def _rows_by_name(fit: dict) -> dict[str, dict]:
@@ -163,16 +139,20 @@ def main(argv: list[str] | None = None) -> int:
         if not path.is_file():
             p.error(f"not found: {path}")
 
-    commands = {
-        k: [sys.executable, "-m", "dipe", "fit", str(args.clip), "--poses", str(args.poses), "--out",
-            str(args.out / f"seed{k}"), "--seed", str(k), "--trainer.cpu_threads", str(args.threads), *extra]
-        for k in args.seeds if not (args.out / f"seed{k}" / "fit.json").is_file()
-    }  # fmt: skip
-    for k in sorted(set(args.seeds) - set(commands)):
-        print(f"  seed {k}: reusing {args.out / f'seed{k}' / 'fit.json'}")
-    failed = [k for k, code in run_fits(commands, args.out, args.parallel, args.threads).items() if code != 0]
+    # The children run in the project's root: every path they get is absolute.
+    out, clip, poses = args.out.resolve(), args.clip.resolve(), args.poses.resolve()
+    jobs = [
+        Job(f"seed{k}", ["fit", str(clip), "--poses", str(poses), "--out", str(out / f"seed{k}"), "--seed", str(k),
+                         "--trainer.cpu_threads", str(args.threads), *extra])
+        for k in args.seeds if not (out / f"seed{k}" / "fit.json").is_file()
+    ]  # fmt: skip
+    for k in args.seeds:
+        if (out / f"seed{k}" / "fit.json").is_file():
+            print(f"  seed {k}: reusing {out / f'seed{k}' / 'fit.json'}")
+    run_jobs(jobs, args.parallel, out, args.threads)
+    failed = [j.name for j in jobs if j.status != "done"]
     if failed:
-        print(f"fit_study: seeds {failed} failed; see their logs in {args.out}", file=sys.stderr)
+        print(f"fit_study: {', '.join(failed)} failed; see their logs in {args.out}", file=sys.stderr)
         return 1
 
     per_seed, raw, constant = {}, None, None
@@ -184,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             if not (scored / "metrics.json").is_file():
                 ckpt = args.out / f"seed{k}" / "train" / "checkpoints" / "last.ckpt"
                 code = subprocess.run([sys.executable, str(BENCH / "video_depth_raw.py"), "--checkpoint", str(ckpt),
-                                       "--data", str(args.raw), "--out", str(scored)], env=_env(2),
+                                       "--data", str(args.raw), "--out", str(scored)],
                                       stdout=subprocess.DEVNULL).returncode  # fmt: skip
                 if code != 0:
                     print(f"fit_study: scoring seed {k} on the raw sample failed (its error is above)", file=sys.stderr)

@@ -34,6 +34,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "src") not in sys.path:
@@ -99,6 +100,7 @@ class Job:
     status: str = "waiting"
     wall_s: float = 0.0
     proc: subprocess.Popen | None = field(default=None, repr=False)
+    log: IO[str] | None = field(default=None, repr=False)
     started: float = 0.0
 
 
@@ -168,6 +170,7 @@ def run_jobs(jobs: list[Job], parallel: int, logs: Path, threads: int) -> None:
         for j in jobs:
             if j.status == "running" and j.proc is not None and j.proc.poll() is not None:
                 j.wall_s = time.perf_counter() - j.started
+                j.log.close()
                 j.status = "done" if j.proc.returncode == 0 else "failed"
                 print(f"  {j.status}: {j.name} ({j.wall_s:.0f} s)", flush=True)
         for j in jobs:
@@ -178,10 +181,11 @@ def run_jobs(jobs: list[Job], parallel: int, logs: Path, threads: int) -> None:
             if running >= parallel:
                 break
             if j.status == "waiting" and all(by_name[a].status == "done" for a in j.after):
-                log = open(logs / (j.name.replace(" ", "_") + ".log"), "w")  # noqa: SIM115 - closed with the process
-                j.proc = subprocess.Popen([sys.executable, "-m", "dipe", *j.argv], stdout=log, stderr=subprocess.STDOUT,
-                                          env=env, cwd=str(ROOT))  # fmt: skip
+                j.log = open(logs / (j.name.replace(" ", "_") + ".log"), "w")  # noqa: SIM115 - closed when it ends
+                j.proc = subprocess.Popen([sys.executable, "-m", "dipe", *j.argv], stdout=j.log,
+                                          stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))  # fmt: skip
                 j.started, j.status = time.perf_counter(), "running"
+                print(f"  started: {j.name} ({j.log.name})", flush=True)
                 running += 1
         time.sleep(0.2)
 
